@@ -1,0 +1,82 @@
+"""The device interface: what every real driver and every simulated twin implements.
+
+Devices are polled, never pushed: a worker thread in ``backend.runtime`` calls
+``poll()`` at its own rate and receives every sample that arrived since the last
+call, oldest first, stamped on the shared clock. A real driver buffers what its
+port delivers in between; a simulated device returns what its simulated world
+produced up to the world's current time. This keeps real hardware and MuJoCo on
+one code path and lets tests run in simulated time, faster than real time.
+
+The contract tests in ``tests/contract/`` run against every implementation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
+
+from backend.types import ArmCommand, ArmState, BinocularSample, DeviceStatus, MarkerSample, Vec3, WorkVolume
+
+
+@runtime_checkable
+class Device(Protocol):
+    """Lifecycle shared by every device. ``open`` may raise ``DeviceError``."""
+
+    name: str
+
+    def open(self) -> None: ...
+
+    def close(self) -> None:
+        """Release the device; safe to call twice and on a device that never opened."""
+        ...
+
+    def status(self) -> DeviceStatus: ...
+
+
+@runtime_checkable
+class GazeSource(Device, Protocol):
+    """Binocular pupil observations (GT3D cameras + pupil detector, or the simulated participant)."""
+
+    nominal_rate_hz: float
+
+    def poll(self) -> Sequence[BinocularSample]:
+        """Samples since the last call, oldest first, strictly increasing ``t_s``."""
+        ...
+
+
+@runtime_checkable
+class MarkerSource(Device, Protocol):
+    """3-D position of the calibration marker (arm end point or motion capture)."""
+
+    nominal_rate_hz: float
+
+    def poll(self) -> Sequence[MarkerSample]:
+        """Samples since the last call, oldest first, strictly increasing ``t_s``."""
+        ...
+
+
+@runtime_checkable
+class ArmDevice(Device, Protocol):
+    """A position-controlled arm with a gripper, commanded by Cartesian set-points.
+
+    ``send`` never blocks on motion: it hands the set-point to the device and returns
+    the command actually sent after the device clamped it to what it can reach
+    (position) and its own speed limit. ``stop`` halts the arm where it is and holds
+    it; it must work from any thread and in any state, including after an error, and
+    the arm stays stopped until ``resume``.
+    """
+
+    reach_volume: WorkVolume
+    max_speed_cm_s: float
+
+    def send(self, cmd: ArmCommand) -> ArmCommand: ...
+
+    def stop(self) -> None: ...
+
+    def resume(self) -> None: ...
+
+    def state(self) -> ArmState: ...
+
+    def home_xyz_cm(self) -> Vec3:
+        """A safe resting position of the end point."""
+        ...

@@ -1,0 +1,175 @@
+"""The samples, poses and commands that flow through Vergence.
+
+Every sample carries ``t_s``: seconds on the one monotonic clock of the process
+(``backend.clock``). Devices stamp samples on arrival; simulated devices stamp them
+in simulated time, which the live console paces to the wall clock.
+
+Units are in the field names. Lengths at the boundary are centimetres (the paper's
+unit for the work volume and the calibration error); image positions are pixels
+with the origin at the top-left pixel's centre (0-based), x right, y down.
+
+World frame (the robot base frame): origin at the arm's base on the table top,
+x to the participant's right, y away from the robot towards the participant,
+z up. The participant sits on the +y side looking towards -y.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+
+class Vec3(NamedTuple):
+    """A point or vector in centimetres (world frame unless a name says otherwise)."""
+
+    x: float
+    y: float
+    z: float
+
+    def __sub__(self, other: tuple[float, ...]) -> Vec3:  # type: ignore[override]
+        return Vec3(self.x - other[0], self.y - other[1], self.z - other[2])
+
+    def norm(self) -> float:
+        return math.sqrt(self.x * self.x + self.y * self.y + self.z * self.z)
+
+    def distance_to(self, other: tuple[float, float, float]) -> float:
+        return (self - other).norm()
+
+
+@dataclass(frozen=True, slots=True)
+class PupilObs:
+    """One eye camera's pupil observation.
+
+    ``valid`` is False when no pupil was found (blink, wink, lost track); the
+    position is then NaN. ``confidence`` in [0, 1] is the detector's own score.
+    ``diameter_px`` is the fitted pupil's mean diameter (NaN when unknown); its
+    collapse is what a partly closed lid looks like.
+    """
+
+    x_px: float
+    y_px: float
+    valid: bool
+    confidence: float = 1.0
+    diameter_px: float = math.nan
+
+    @staticmethod
+    def lost() -> PupilObs:
+        return PupilObs(math.nan, math.nan, False, 0.0, math.nan)
+
+
+@dataclass(frozen=True, slots=True)
+class BinocularSample:
+    """Both eye cameras' pupil observations for one frame pair."""
+
+    t_s: float
+    left: PupilObs
+    right: PupilObs
+
+    @property
+    def both_valid(self) -> bool:
+        return self.left.valid and self.right.valid
+
+
+@dataclass(frozen=True, slots=True)
+class MarkerSample:
+    """Position of the calibration marker (the arm's end point, or a motion-capture marker)."""
+
+    t_s: float
+    xyz_cm: Vec3
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class GazePoint:
+    """Calibrated 3-D point of regard with its predictive standard deviation per axis."""
+
+    t_s: float
+    xyz_cm: Vec3
+    sd_cm: Vec3
+
+    @property
+    def sd_norm_cm(self) -> float:
+        """Radius of the 1-sigma uncertainty (root of the summed variances) [cm]."""
+        return self.sd_cm.norm()
+
+
+@dataclass(frozen=True, slots=True)
+class WorkVolume:
+    """Axis-aligned box in the world frame [cm]; paper 000: 40 x 30 x 20 cm (w x h x d)."""
+
+    min_cm: Vec3
+    max_cm: Vec3
+
+    def contains(self, p: tuple[float, float, float], margin_cm: float = 0.0) -> bool:
+        return all(lo - margin_cm <= v <= hi + margin_cm for v, lo, hi in zip(p, self.min_cm, self.max_cm, strict=True))
+
+    def clamp(self, p: tuple[float, float, float]) -> Vec3:
+        return Vec3(*(min(max(v, lo), hi) for v, lo, hi in zip(p, self.min_cm, self.max_cm, strict=True)))
+
+    @property
+    def centre_cm(self) -> Vec3:
+        return Vec3(*((lo + hi) / 2 for lo, hi in zip(self.min_cm, self.max_cm, strict=True)))
+
+    @property
+    def size_cm(self) -> Vec3:
+        return Vec3(*(hi - lo for lo, hi in zip(self.min_cm, self.max_cm, strict=True)))
+
+
+# The default work volume of paper 000 (40 cm wide in x, 20 cm deep in y, 30 cm high
+# in z), in front of the arm base, on the table top.
+DEFAULT_WORK_VOLUME = WorkVolume(min_cm=Vec3(-20.0, 20.0, 3.0), max_cm=Vec3(20.0, 40.0, 33.0))
+
+
+class GripperState(enum.Enum):
+    OPEN = "open"
+    CLOSED = "closed"
+    MOVING = "moving"
+
+
+@dataclass(frozen=True, slots=True)
+class ArmCommand:
+    """A Cartesian set-point for the arm's end point (the marker / gripper centre).
+
+    ``gripper_closed`` None leaves the gripper as it is. ``max_speed_cm_s`` is the
+    speed limit the device must not exceed on its way there.
+    """
+
+    t_s: float
+    xyz_cm: Vec3
+    gripper_closed: bool | None = None
+    max_speed_cm_s: float = 10.0
+
+
+@dataclass(frozen=True, slots=True)
+class ArmState:
+    """What the arm reports: joints, end point, gripper, and whether it is still moving."""
+
+    t_s: float
+    joint_pos_rad: tuple[float, ...]
+    ee_xyz_cm: Vec3
+    gripper: GripperState
+    moving: bool
+    stopped: bool = False
+    # Seconds by which ``t_s`` may misstate when the state was true (serial feedback is
+    # jittery: paper 000 measured > 300 ms); 0 for simulated devices.
+    timing_uncertainty_s: float = 0.0
+
+
+class DeviceHealth(enum.Enum):
+    DISCONNECTED = "disconnected"
+    CONNECTING = "connecting"
+    OK = "ok"
+    DEGRADED = "degraded"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceStatus:
+    name: str
+    kind: str
+    health: DeviceHealth
+    rate_hz: float = 0.0
+    detail: str = ""
+    extra: dict[str, float] = field(default_factory=dict)
