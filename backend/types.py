@@ -28,7 +28,7 @@ class Vec3(NamedTuple):
     y: float
     z: float
 
-    def __sub__(self, other: tuple[float, ...]) -> Vec3:  # type: ignore[override]
+    def __sub__(self, other: tuple[float, ...]) -> Vec3:
         return Vec3(self.x - other[0], self.y - other[1], self.z - other[2])
 
     def norm(self) -> float:

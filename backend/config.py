@@ -1,0 +1,74 @@
+"""Settings, nested per component; read once, in the entry point.
+
+Environment variables override defaults with the prefix ``VERGENCE_`` and ``__``
+between levels, e.g. ``VERGENCE_SIM__TIME_SCALE=5``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class SimSettings(BaseModel):
+    # 1.0 paces simulated time to the wall clock; > 1 runs faster (tests, demos).
+    time_scale: float = Field(1.0, gt=0.0, le=100.0)
+    participant_seed: int = 7
+    # "auto": the Menagerie WidowX 250 s when mujoco-menagerie can provide it offline, else our own model.
+    arm_model: Literal["auto", "builtin", "menagerie"] = "auto"
+    marker_rate_hz: float = Field(120.0, gt=0.0)
+    # Delay of the marker stream behind the eye stream, as motion capture over a network adds [s].
+    marker_latency_s: float = Field(0.0, ge=0.0, le=1.0)
+
+
+class CalibrationSettings(BaseModel):
+    # Paper 000: 500-1500 points; at most 2.5 minutes of trajectory.
+    duration_s: float = Field(120.0, gt=5.0, le=150.0)
+    countdown_s: float = Field(3.0, ge=0.0, le=30.0)
+    validation_points: int = Field(9, ge=0, le=27)
+    validation_hold_s: float = Field(2.0, gt=0.5, le=10.0)
+    method: Literal["gp", "poly"] = "gp"
+    seed: int = 0
+
+
+class ControlSettings(BaseModel):
+    # Paper 000 sec. III: fixation = pupil-centre spread <= 15 px for >= 250 ms.
+    fixation_dispersion_px: float = Field(15.0, gt=0.0)
+    fixation_min_duration_s: float = Field(0.25, gt=0.0)
+    # A wink: one eye closed for 200-800 ms while the other stays open.
+    wink_min_s: float = Field(0.2, gt=0.0)
+    wink_max_s: float = Field(0.8, gt=0.0)
+    # Commands are refused when the GP's predictive sd (root of summed variances) exceeds this [cm].
+    max_gaze_sd_cm: float = Field(3.0, gt=0.0)
+    max_speed_cm_s: float = Field(10.0, gt=0.0, le=30.0)
+    # The arm is stopped when no valid gaze has arrived for this long [s].
+    gaze_watchdog_s: float = Field(0.5, gt=0.0)
+    # A target closer than this to the arm's current goal is not a new command [cm].
+    min_move_cm: float = Field(1.0, ge=0.0)
+    arrival_tolerance_cm: float = Field(1.0, gt=0.0)
+
+
+class ServerSettings(BaseModel):
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    viser_port: int = Field(8080, ge=0, le=65535)
+    enable_viser: bool = True
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="VERGENCE_", env_nested_delimiter="__")
+
+    data_dir: Path = Path("data")
+    backend: Literal["sim"] = "sim"
+    database_url: str | None = None  # default: SQLite in data_dir
+    sim: SimSettings = SimSettings()
+    calibration: CalibrationSettings = CalibrationSettings()
+    control: ControlSettings = ControlSettings()
+    server: ServerSettings = ServerSettings()
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{(self.data_dir / 'vergence.sqlite3').resolve()}"

@@ -1,0 +1,132 @@
+"""What the 3-D view draws: one immutable snapshot of the world, built by the runtime.
+
+Every length here is in centimetres in the world frame of ``backend.types`` (x to the
+participant's right, y towards the participant, z up), like the rest of the
+boundary. The Viser scene converts to metres (its own unit) when it draws.
+
+The snapshot carries no Viser or FastAPI types, so the runtime can build it
+without importing the drawing code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from backend.types import DEFAULT_WORK_VOLUME, GripperState, Vec3, WorkVolume
+
+GeomType = Literal["box", "capsule", "cylinder", "sphere", "mesh"]
+
+Rgba = tuple[float, float, float, float]
+"""Colour as red, green, blue, alpha, each in [0, 1] (MuJoCo's ``rgba`` convention)."""
+
+Quat = tuple[float, float, float, float]
+"""Rotation quaternion, scalar first (w, x, y, z), world frame from geom frame."""
+
+
+@dataclass(frozen=True, slots=True)
+class ArmGeom:
+    """One rigid piece of the arm, with MuJoCo's geom conventions but in centimetres.
+
+    ``size_cm`` follows MuJoCo's ``geom_size``: box: three half-extents; sphere:
+    radius; capsule and cylinder: radius, half-length along the geom's local z.
+    A mesh geom carries its vertices [cm, geom frame] and triangle faces (vertex
+    indices); ``size_cm`` is then ignored.
+    """
+
+    name: str
+    type: GeomType
+    size_cm: tuple[float, ...]
+    rgba: Rgba
+    pos_cm: Vec3
+    quat_wxyz: Quat = (1.0, 0.0, 0.0, 0.0)
+    mesh_vertices_cm: npt.NDArray[np.float64] | None = field(default=None, compare=False)
+    mesh_faces: npt.NDArray[np.int32] | None = field(default=None, compare=False)
+
+    def shape_key(self) -> tuple[object, ...]:
+        """What fixes the geom's shape (not its pose): a change means the handle is rebuilt."""
+        mesh_id = None if self.mesh_vertices_cm is None else (id(self.mesh_vertices_cm), self.mesh_vertices_cm.shape)
+        return (self.type, tuple(round(s, 4) for s in self.size_cm), self.rgba, mesh_id)
+
+
+def arm_geoms_from_metres(
+    geoms: Sequence[tuple[str, str, Sequence[float], Sequence[float], Sequence[float], Sequence[float]]],
+) -> tuple[ArmGeom, ...]:
+    """Convert ``(name, type, size_m, rgba, pos_m, quat_wxyz)`` tuples (MuJoCo's native metres) to ``ArmGeom``.
+
+    Geom types other than box, capsule, cylinder, sphere (planes, ellipsoids, meshes
+    without vertices) are skipped: the view draws what it can.
+    """
+    out: list[ArmGeom] = []
+    for name, kind, size_m, rgba, pos_m, quat in geoms:
+        if kind not in ("box", "capsule", "cylinder", "sphere"):
+            continue
+        out.append(
+            ArmGeom(
+                name=name,
+                type=kind,  # type: ignore[arg-type]
+                size_cm=tuple(100.0 * float(s) for s in size_m),
+                rgba=(float(rgba[0]), float(rgba[1]), float(rgba[2]), float(rgba[3])),
+                pos_cm=Vec3(100.0 * float(pos_m[0]), 100.0 * float(pos_m[1]), 100.0 * float(pos_m[2])),
+                quat_wxyz=(float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])),
+            )
+        )
+    return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class SceneObject:
+    """A graspable object on the table. ``size_cm`` is the full extent in x, y, z."""
+
+    name: str
+    xyz_cm: Vec3
+    size_cm: Vec3 = Vec3(5.0, 5.0, 5.0)
+    rgba: Rgba = (0.85, 0.45, 0.25, 1.0)
+    shape: Literal["box", "sphere", "cylinder"] = "box"
+
+
+@dataclass(frozen=True, slots=True)
+class GazeCursor:
+    """The calibrated 3-D point of regard and its predictive sd per axis [cm]."""
+
+    xyz_cm: Vec3
+    sd_cm: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class SceneSnapshot:
+    """Everything the 3-D view shows at one instant. Lengths in centimetres, world frame.
+
+    ``calibration_path_cm`` is an (N, 3) array of the marker's planned path (drawn as a
+    polyline); pass the same array object from one snapshot to the next while it does
+    not change, so the view does not resend it. ``validation_index`` is the 0-based
+    index of the validation point being held now (None outside validation).
+    ``max_gaze_sd_cm`` is the command threshold: a cursor whose sd (root of the summed
+    variances) is above it is drawn as "too uncertain to command".
+    """
+
+    t_s: float = 0.0
+    work_volume: WorkVolume = DEFAULT_WORK_VOLUME
+    arm_geoms: tuple[ArmGeom, ...] = ()
+    ee_xyz_cm: Vec3 | None = None
+    gripper: GripperState = GripperState.OPEN
+    arm_moving: bool = False
+    objects: tuple[SceneObject, ...] = ()
+    attended_object: str | None = None
+    gaze: GazeCursor | None = None
+    max_gaze_sd_cm: float = 3.0
+    eyes_cm: tuple[Vec3, Vec3] | None = None
+    command_target_cm: Vec3 | None = None
+    refusal_reason: str | None = None
+    calibration_path_cm: npt.NDArray[np.float64] | None = field(default=None, compare=False)
+    validation_points_cm: tuple[Vec3, ...] = ()
+    validation_index: int | None = None
+    marker_target_cm: Vec3 | None = None
+
+    @property
+    def last_command_refused(self) -> bool:
+        return self.refusal_reason is not None
