@@ -49,7 +49,11 @@ class ArmGeom:
 
     def shape_key(self) -> tuple[object, ...]:
         """What fixes the geom's shape (not its pose): a change means the handle is rebuilt."""
-        mesh_id = None if self.mesh_vertices_cm is None else (id(self.mesh_vertices_cm), self.mesh_vertices_cm.shape)
+        mesh_id = (
+            None
+            if self.mesh_vertices_cm is None
+            else (id(self.mesh_vertices_cm), self.mesh_vertices_cm.shape)
+        )
         return (self.type, tuple(round(s, 4) for s in self.size_cm), self.rgba, mesh_id)
 
 
