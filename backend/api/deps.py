@@ -1,0 +1,24 @@
+"""Annotated dependencies: route handlers receive services, never build them."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from backend.runtime.system import VergenceSystem
+from backend.study.store import Store
+
+
+def _system(request: Request) -> VergenceSystem:
+    system: VergenceSystem = request.app.state.system
+    return system
+
+
+def _store(request: Request) -> Store:
+    store: Store = request.app.state.store
+    return store
+
+
+SystemDep = Annotated[VergenceSystem, Depends(_system)]
+StoreDep = Annotated[Store, Depends(_store)]

@@ -1,0 +1,194 @@
+"""JSON shapes of the API (pydantic), converted from the domain's frozen dataclasses."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+from backend.control.gaze_cursor import ControlEvent, IssuedCommand
+from backend.runtime.calibration_run import CalibrationProgress
+from backend.runtime.system import ControlState
+from backend.study.store import CalibrationRecord, Participant
+from backend.types import DeviceStatus, GazePoint
+
+Vec = tuple[float, float, float]
+
+
+class DeviceOut(BaseModel):
+    name: str
+    kind: str
+    health: str
+    rate_hz: float
+    detail: str
+
+    @classmethod
+    def of(cls, s: DeviceStatus) -> DeviceOut:
+        return cls(name=s.name, kind=s.kind, health=s.health.value, rate_hz=round(s.rate_hz, 1), detail=s.detail)
+
+
+class ParticipantIn(BaseModel):
+    code: str = Field(min_length=1, max_length=32, description="pseudonymous code, e.g. P07; never a name")
+    notes: str = Field("", max_length=2000)
+
+
+class ParticipantOut(BaseModel):
+    id: int
+    code: str
+    notes: str
+    created_at: dt.datetime
+    accepted_calibration_id: int | None
+
+    @classmethod
+    def of(cls, p: Participant) -> ParticipantOut:
+        return cls(id=p.id, code=p.code, notes=p.notes, created_at=p.created_at, accepted_calibration_id=p.accepted_calibration_id)
+
+
+class CalibrationSummaryOut(BaseModel):
+    id: int
+    participant_id: int
+    method: str
+    created_at: dt.datetime
+    status: str
+    n_points: int
+    validation_mean_cm: float | None
+
+    @classmethod
+    def of(cls, r: CalibrationRecord) -> CalibrationSummaryOut:
+        return cls(
+            id=r.id,
+            participant_id=r.participant_id,
+            method=r.method,
+            created_at=r.created_at,
+            status=r.status,
+            n_points=r.n_points,
+            validation_mean_cm=r.validation_mean_cm,
+        )
+
+
+class CalibrationStartIn(BaseModel):
+    participant_id: int
+    method: Literal["gp", "poly"] = "gp"
+
+
+class ProgressOut(BaseModel):
+    state: str
+    participant_id: int | None
+    method: str | None
+    fraction: float
+    elapsed_s: float
+    remaining_s: float
+    countdown_s: float
+    accepted_points: int
+    rejected: dict[str, int]
+    validation_index: int
+    validation_total: int
+    instruction: str
+    message: str
+    calibration_id: int | None
+    target_xyz_cm: Vec | None
+
+    @classmethod
+    def of(cls, p: CalibrationProgress) -> ProgressOut:
+        return cls(**{f: getattr(p, f) for f in cls.model_fields})
+
+
+class GazeOut(BaseModel):
+    t_s: float
+    xyz_cm: Vec
+    sd_cm: Vec
+
+    @classmethod
+    def of(cls, g: GazePoint | None) -> GazeOut | None:
+        return None if g is None else cls(t_s=g.t_s, xyz_cm=tuple(g.xyz_cm), sd_cm=tuple(g.sd_cm))
+
+
+class CommandOut(BaseModel):
+    kind: str
+    xyz_cm: Vec | None
+    gripper_closed: bool | None
+    t_s: float
+
+    @classmethod
+    def of(cls, c: IssuedCommand | None) -> CommandOut | None:
+        if c is None:
+            return None
+        return cls(kind=c.kind, xyz_cm=tuple(c.xyz_cm) if c.xyz_cm else None, gripper_closed=c.gripper_closed, t_s=c.t_s)
+
+
+class EventOut(BaseModel):
+    t_s: float
+    kind: str
+    detail: str
+
+    @classmethod
+    def of(cls, e: ControlEvent) -> EventOut:
+        return cls(t_s=e.t_s, kind=e.kind, detail=e.detail)
+
+
+class RefusalOut(BaseModel):
+    reason: str
+    t_s: float
+
+
+class ArmOut(BaseModel):
+    ee_xyz_cm: Vec
+    gripper: str
+    moving: bool
+    stopped: bool
+
+
+class ControlStateOut(BaseModel):
+    running: bool
+    estopped: bool
+    participant_id: int | None
+    calibration_id: int | None
+    gaze: GazeOut | None
+    fixation_progress: float
+    last_command: CommandOut | None
+    last_refusal: RefusalOut | None
+    arm: ArmOut
+    events: list[EventOut]
+
+    @classmethod
+    def of(cls, s: ControlState) -> ControlStateOut:
+        c = s.cursor
+        refusal = c.last_refusal if c else None
+        return cls(
+            running=s.running,
+            estopped=s.estopped,
+            participant_id=s.participant_id,
+            calibration_id=s.calibration_id,
+            gaze=GazeOut.of(c.gaze) if c else None,
+            fixation_progress=c.fixation_progress if c else 0.0,
+            last_command=CommandOut.of(c.last_command) if c else None,
+            last_refusal=RefusalOut(reason=refusal.detail, t_s=refusal.t_s) if refusal else None,
+            arm=ArmOut(
+                ee_xyz_cm=tuple(s.arm.ee_xyz_cm), gripper=s.arm.gripper.value, moving=s.arm.moving, stopped=s.arm.stopped
+            ),
+            events=[EventOut.of(e) for e in c.events] if c else [],
+        )
+
+
+class ControlStartIn(BaseModel):
+    participant_id: int
+
+
+class SimObjectOut(BaseModel):
+    name: str
+    xyz_cm: Vec
+
+
+class SimStateOut(BaseModel):
+    objects: list[SimObjectOut]
+    attending: str | None
+
+
+class SimLookIn(BaseModel):
+    target: str | None = Field(description="an object's name, 'marker', or null to look at nothing in particular")
+
+
+class SimWinkIn(BaseModel):
+    eye: Literal["left", "right"]
+    duration_s: float = Field(0.4, gt=0.0, le=3.0)

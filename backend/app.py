@@ -1,0 +1,87 @@
+"""create_app(settings): the lifespan builds the devices, starts and stops the loops and Viser."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from backend.api import calibration, control, devices, pages, participants, sim
+from backend.config import Settings
+from backend.errors import (
+    CalibrationError,
+    ConflictError,
+    DeviceError,
+    InputDataError,
+    NotFoundError,
+    SafetyRefusal,
+    VergenceError,
+)
+from backend.runtime.system import VergenceSystem
+from backend.study.store import Store
+
+log = logging.getLogger(__name__)
+
+_STATUS = {
+    NotFoundError: 404,
+    ConflictError: 409,
+    InputDataError: 422,
+    CalibrationError: 422,
+    SafetyRefusal: 409,
+    DeviceError: 503,
+}
+
+
+def create_app(settings: Settings | None = None, *, start_threads: bool = True) -> FastAPI:
+    """The console and its API. ``start_threads=False`` leaves the loops to the caller (tests in sim time)."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        store = Store(settings.resolved_database_url)
+        system = VergenceSystem(settings, store)
+        app.state.store = store
+        app.state.system = system
+        app.state.viser_port = None
+        scene_server = None
+        try:
+            if start_threads:
+                system.start_threads()
+            else:
+                system.open()
+            if settings.server.enable_viser:
+                from backend.view3d.live import start_live_view  # Viser only where the console runs
+
+                scene_server = start_live_view(system, settings.server.host, settings.server.viser_port)
+                app.state.viser_port = scene_server.get_port()
+            yield
+        finally:
+            system.close()
+            if scene_server is not None:
+                scene_server.stop()
+            store.close()
+
+    app = FastAPI(
+        title="Vergence",
+        version="0.1.0",
+        description="Operator console for gaze-controlled assistive robotics: the 3-D gaze cursor.",
+        lifespan=lifespan,
+        openapi_url="/api/v1/openapi.json",
+        docs_url="/api/v1/docs",
+    )
+
+    @app.exception_handler(VergenceError)
+    async def _domain_error(_request: Request, exc: VergenceError) -> JSONResponse:
+        status = next((code for cls, code in _STATUS.items() if isinstance(exc, cls)), 400)
+        return JSONResponse({"detail": str(exc)}, status_code=status)
+
+    for module in (devices, participants, calibration, control, sim):
+        app.include_router(module.router, prefix="/api/v1")
+    app.include_router(pages.router)
+    app.mount("/static", StaticFiles(directory=str(pages.FRONTEND_DIR / "static")), name="static")
+    return app

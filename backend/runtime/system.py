@@ -1,0 +1,299 @@
+"""The running system: devices, loops, the calibration run and the live gaze cursor.
+
+This is the service layer the API and the 3-D view call. It owns every thread:
+- ``sim`` (simulated backend only): advances the simulated world, paced to the wall
+  clock times ``sim.time_scale``;
+- ``gaze`` and ``marker``: poll their device and publish samples on the bus, where the
+  calibration collector and the live gaze cursor consume them;
+- ``control``: the calibration run's set-points, the gaze watchdog, arrival checks;
+- ``view``: snapshots to the Viser scene.
+The same ``tick_*`` methods run in simulated time without threads (``step_sim``), so
+end-to-end tests are deterministic and faster than real time.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from backend.calibration.model import load_model
+from backend.config import Settings
+from backend.control.gaze_cursor import CursorSnapshot, GazeCursor
+from backend.control.safety import SafetySupervisor
+from backend.devices import ArmDevice, GazeSource, MarkerSource
+from backend.errors import ConflictError, NotFoundError
+from backend.runtime.bus import Topic
+from backend.runtime.calibration_run import CalibrationProgress, CalibrationRun
+from backend.runtime.loops import FixedRateLoop
+from backend.study.store import Store
+from backend.types import ArmState, BinocularSample, DeviceHealth, DeviceStatus, MarkerSample, WorkVolume
+
+log = logging.getLogger(__name__)
+
+GAZE_POLL_HZ = 250.0
+CONTROL_HZ = 100.0
+SIM_HZ = 200.0
+
+
+@dataclass(frozen=True)
+class ControlState:
+    running: bool
+    estopped: bool
+    participant_id: int | None
+    calibration_id: int | None
+    cursor: CursorSnapshot | None
+    arm: ArmState
+
+
+class _RateMeter:
+    def __init__(self) -> None:
+        self._last: tuple[float, int] | None = None
+        self.rate_hz = 0.0
+
+    def update(self, now_s: float, count: int) -> float:
+        if self._last is not None and now_s - self._last[0] >= 0.5:
+            self.rate_hz = (count - self._last[1]) / (now_s - self._last[0])
+            self._last = (now_s, count)
+        elif self._last is None:
+            self._last = (now_s, count)
+        return self.rate_hz
+
+
+class VergenceSystem:
+    def __init__(self, settings: Settings, store: Store) -> None:
+        from backend.runtime.registry import build_devices  # the one place implementations are chosen
+
+        self.settings = settings
+        self.store = store
+        self.devices = build_devices(settings)
+        self.clock = self.devices.clock
+        self.gaze: GazeSource = self.devices.gaze
+        self.marker: MarkerSource = self.devices.marker
+        self.arm: ArmDevice = self.devices.arm
+        self.sim = self.devices.sim_world
+        self.volume: WorkVolume = self.devices.work_volume
+        c = settings.control
+        self.supervisor = SafetySupervisor(self.volume, c.max_gaze_sd_cm, c.max_speed_cm_s, c.gaze_watchdog_s)
+        self.gaze_topic: Topic[BinocularSample] = Topic("gaze")
+        self.marker_topic: Topic[MarkerSample] = Topic("marker")
+        self._lock = threading.RLock()
+        self._calibration: CalibrationRun | None = None
+        self._cursor: GazeCursor | None = None
+        self._control_participant: int | None = None
+        self._control_calibration: int | None = None
+        self._rates = {"gaze": _RateMeter(), "marker": _RateMeter()}
+        self._loops: list[FixedRateLoop] = []
+        self._view_callbacks: list[Callable[[], None]] = []
+        self._sim_wall_origin: tuple[float, float] | None = None
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def open(self) -> None:
+        for device in (self.gaze, self.marker, self.arm):
+            device.open()
+
+    def start_threads(self) -> None:
+        """Start the live loops (the console); tests in simulated time use ``step_sim``."""
+        self.open()
+        if self.sim is not None:
+            self._loops.append(FixedRateLoop("sim", SIM_HZ, self._tick_sim_paced, self._on_loop_failure))
+        self._loops += [
+            FixedRateLoop("gaze", GAZE_POLL_HZ, self.tick_gaze, self._on_loop_failure),
+            FixedRateLoop("marker", GAZE_POLL_HZ, self.tick_marker, self._on_loop_failure),
+            FixedRateLoop("control", CONTROL_HZ, self.tick_control, self._on_loop_failure),
+        ]
+        for loop in self._loops:
+            loop.start()
+
+    def add_view_loop(self, tick: Callable[[], None], rate_hz: float = 20.0) -> None:
+        loop = FixedRateLoop("view", rate_hz, tick)
+        self._loops.append(loop)
+        loop.start()
+
+    def close(self) -> None:
+        self.arm.stop()
+        for loop in reversed(self._loops):
+            loop.stop()
+        self._loops.clear()
+        for device in (self.gaze, self.marker, self.arm):
+            try:
+                device.close()
+            except Exception:
+                log.exception("closing %s failed", device.name)
+
+    def _on_loop_failure(self, exc: BaseException) -> None:
+        # Whatever failed, the arm stops: a stop always works.
+        self.arm.stop()
+
+    # -- ticks (one per loop) -------------------------------------------------------------
+    def _tick_sim_paced(self) -> None:
+        assert self.sim is not None
+        wall = time.monotonic()
+        if self._sim_wall_origin is None:
+            self._sim_wall_origin = (wall, self.sim.clock.now())
+        w0, s0 = self._sim_wall_origin
+        target = s0 + (wall - w0) * self.settings.sim.time_scale
+        now = self.sim.clock.now()
+        # Never simulate more than 0.25 s per tick: a stalled machine slows the
+        # simulation down instead of making it jump.
+        if target - now > 0.25:
+            target = now + 0.25
+            self._sim_wall_origin = (wall, target)
+        self.sim.advance_to(target)
+
+    def tick_gaze(self) -> None:
+        self.gaze_topic.publish(self.gaze.poll())
+
+    def tick_marker(self) -> None:
+        self.marker_topic.publish(self.marker.poll())
+
+    def tick_control(self) -> None:
+        now = self.clock.now()
+        run = self._calibration
+        if run is not None:
+            run.tick(now)
+        cursor = self._cursor
+        if cursor is not None:
+            cursor.tick(now)
+
+    def step_sim(self, duration_s: float, dt_s: float = 0.01) -> None:
+        """Advance the simulated world and every loop in lock-step (tests, benchmarks)."""
+        if self.sim is None:
+            raise ConflictError("step_sim needs the simulated backend")
+        end = self.sim.clock.now() + duration_s
+        while self.sim.clock.now() < end - 1e-9:
+            self.sim.advance_to(min(end, self.sim.clock.now() + dt_s))
+            self.tick_gaze()
+            self.tick_marker()
+            self.tick_control()
+
+    # -- devices ------------------------------------------------------------------------
+    def device_statuses(self) -> list[DeviceStatus]:
+        now = time.monotonic()
+        out = []
+        for device, topic in ((self.gaze, self.gaze_topic), (self.marker, self.marker_topic), (self.arm, None)):
+            status = device.status()
+            if topic is not None:
+                rate = self._rates[topic.name].update(now, topic.count) * self._wall_to_device_time()
+                status = DeviceStatus(status.name, status.kind, status.health, rate, status.detail, status.extra)
+            out.append(status)
+        for loop in self._loops:
+            if loop.failed:
+                out.append(DeviceStatus(f"loop:{loop.name}", "worker", DeviceHealth.FAULT, 0.0, loop.last_error))
+        return out
+
+    def _wall_to_device_time(self) -> float:
+        # Rates are reported in device time (Hz of the device's own clock).
+        return 1.0 / self.settings.sim.time_scale if self.sim is not None else 1.0
+
+    # -- calibration --------------------------------------------------------------------
+    def start_calibration(self, participant_id: int, method: str) -> CalibrationProgress:
+        participant = self.store.get_participant(participant_id)
+        with self._lock:
+            if self._calibration is not None and self._calibration.active:
+                raise ConflictError("a calibration is already running: wait for it to finish or cancel it")
+            if self._cursor is not None:
+                raise ConflictError("live control is running: stop it before calibrating")
+            run = CalibrationRun(
+                participant_id=participant.id,
+                method=method,
+                arm=self.arm,
+                volume=self.volume,
+                settings=self.settings.calibration,
+                max_speed_cm_s=self.settings.control.max_speed_cm_s,
+                store=self.store,
+                start_s=self.clock.now(),
+            )
+            if self._calibration is not None:
+                self._calibration.detach(self.gaze_topic, self.marker_topic)
+            self._calibration = run
+            run.attach(self.gaze_topic, self.marker_topic)
+            if self.sim is not None:
+                self.sim.attend_marker()
+            return run.progress(self.clock.now())
+
+    def calibration_progress(self) -> CalibrationProgress:
+        run = self._calibration
+        if run is None:
+            return CalibrationProgress.idle()
+        return run.progress(self.clock.now())
+
+    def cancel_calibration(self) -> CalibrationProgress:
+        run = self._calibration
+        if run is None or not run.active:
+            raise ConflictError("no calibration is running")
+        run.cancel()
+        return run.progress(self.clock.now())
+
+    @property
+    def calibration_run(self) -> CalibrationRun | None:
+        return self._calibration
+
+    # -- live control ---------------------------------------------------------------------
+    def start_control(self, participant_id: int) -> ControlState:
+        record = self.store.accepted_calibration(participant_id)
+        model = load_model(self.store.calibration_model(record.id))
+        c = self.settings.control
+        with self._lock:
+            if self._calibration is not None and self._calibration.active:
+                raise ConflictError("a calibration is running: finish or cancel it before live control")
+            self.stop_control()
+            self.supervisor.reset_watchdog()
+            cursor = GazeCursor(
+                model,
+                self.supervisor,
+                self.arm,
+                fixation_dispersion_px=c.fixation_dispersion_px,
+                fixation_min_duration_s=c.fixation_min_duration_s,
+                wink_min_s=c.wink_min_s,
+                wink_max_s=c.wink_max_s,
+                min_move_cm=c.min_move_cm,
+                arrival_tolerance_cm=c.arrival_tolerance_cm,
+            )
+            self._cursor = cursor
+            self._control_participant = participant_id
+            self._control_calibration = record.id
+            self.gaze_topic.subscribe(cursor.on_sample)
+        return self.control_state()
+
+    def stop_control(self) -> ControlState:
+        with self._lock:
+            cursor = self._cursor
+            if cursor is not None:
+                self.gaze_topic.unsubscribe(cursor.on_sample)
+                self.arm.stop()
+            self._cursor = None
+        return self.control_state()
+
+    def emergency_stop(self) -> ControlState:
+        # Order matters: latch first so nothing in flight can re-command the arm.
+        self.supervisor.emergency_stop()
+        self.arm.stop()
+        run = self._calibration
+        if run is not None and run.active:
+            run.cancel("emergency stop")
+        return self.control_state()
+
+    def reset_emergency_stop(self) -> ControlState:
+        self.supervisor.reset_emergency_stop()
+        self.arm.resume()
+        return self.control_state()
+
+    def control_state(self) -> ControlState:
+        cursor = self._cursor
+        return ControlState(
+            running=cursor is not None,
+            estopped=self.supervisor.estopped,
+            participant_id=self._control_participant if cursor else None,
+            calibration_id=self._control_calibration if cursor else None,
+            cursor=cursor.snapshot() if cursor else None,
+            arm=self.arm.state(),
+        )
+
+    # -- simulated participant ------------------------------------------------------------
+    def require_sim(self):  # type: ignore[no-untyped-def]
+        if self.sim is None:
+            raise NotFoundError("the simulated participant exists only with the simulated backend")
+        return self.sim
