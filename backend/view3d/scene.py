@@ -92,13 +92,14 @@ def start_viser(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
     server.gui.configure_theme(
         show_logo=False,
         show_share_button=False,
-        control_layout="floating",
         brand_color=(44, 110, 170),
     )
+    server.gui.main_panel.minimize()  # The scene tree and settings are for developers; keep them out of the way.
     server.scene.set_up_direction("+z")
-    # The clinician's view: from behind and to the right of the participant, above the table.
-    server.initial_camera.position = (0.55, 1.05, 0.62)
-    server.initial_camera.look_at = (0.0, 0.28, 0.12)
+    # The clinician's view: from the participant's right, above the table, so arm (left),
+    # work volume (middle) and participant (right) are all in view.
+    server.initial_camera.position = (0.72, 0.62, 0.42)
+    server.initial_camera.look_at = (0.0, 0.36, 0.13)
     log.info("Viser 3-D view on http://%s:%d/", host, server.get_port())
     return server
 
@@ -214,19 +215,19 @@ class Scene3D:
             self.table = sc.add_box(
                 "/table",
                 color=COLOUR_TABLE,
-                dimensions=(1.0, 0.9, 0.01),
-                position=(0.0, 0.25, -0.005),
+                dimensions=(0.9, 0.8, 0.01),
+                position=(0.0, 0.24, -0.005),
                 cast_shadow=False,
             )
             self.grid = sc.add_grid(
                 "/table_grid",
-                width=1.0,
-                height=0.9,
+                width=0.9,
+                height=0.8,
                 cell_size=0.05,
                 section_size=0.1,
                 cell_color=(200, 195, 185),
                 section_color=(170, 165, 155),
-                position=(0.0, 0.25, 0.0008),
+                position=(0.0, 0.24, 0.0008),
             )
             self.work_volume = sc.add_line_segments(
                 "/work_volume",
@@ -287,7 +288,7 @@ class Scene3D:
                 for side in ("left", "right")
             ]
             self.head = sc.add_icosphere(
-                "/participant/head", radius=9.0 * CM, color=(230, 200, 170), opacity=0.25, visible=False
+                "/participant/head", radius=8.0 * CM, color=(215, 190, 165), opacity=0.3, visible=False
             )
             self.path = sc.add_line_segments(
                 "/calibration/path",
@@ -373,7 +374,8 @@ class Scene3D:
             entry.handle.wxyz = geom.quat_wxyz
         ee = snap.ee_xyz_cm
         self.ee_marker.visible = ee is not None and not snap.arm_geoms
-        self.ee_label.visible = ee is not None
+        # The gripper's state is labelled only when it is not simply open, to keep the view calm.
+        self.ee_label.visible = ee is not None and (snap.gripper is not GripperState.OPEN or snap.arm_moving)
         if ee is not None:
             self.ee_marker.position = _m(ee)
             self.ee_marker.color = COLOUR_GRIPPER[snap.gripper]
