@@ -1,0 +1,51 @@
+"""The one place where device implementations are chosen, keyed by ``settings.backend``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from backend.clock import Clock
+from backend.config import Settings
+from backend.devices import ArmDevice, GazeSource, MarkerSource
+from backend.types import DEFAULT_WORK_VOLUME, WorkVolume
+
+if TYPE_CHECKING:
+    from sim.world import SimWorld
+
+
+@dataclass
+class Devices:
+    clock: Clock
+    gaze: GazeSource
+    marker: MarkerSource
+    arm: ArmDevice
+    work_volume: WorkVolume
+    sim_world: SimWorld | None = None
+
+
+def build_devices(settings: Settings) -> Devices:
+    if settings.backend == "sim":
+        return build_sim_devices(settings)
+    raise ValueError(f"unknown device backend {settings.backend!r}")  # pragma: no cover (Literal-checked)
+
+
+def build_sim_devices(settings: Settings) -> Devices:
+    from sim.arm_model import load_arm_model
+    from sim.arm_sim import ArmSim
+    from sim.devices import SimArm, SimGazeSource, SimMarkerSource
+    from sim.participant import ParticipantParams, SimParticipant
+    from sim.world import SimWorld
+
+    s = settings.sim
+    arm = ArmSim(load_arm_model(s.arm_model))
+    participant = SimParticipant(ParticipantParams.sample(s.participant_seed), s.participant_seed)
+    world = SimWorld(arm, participant, marker_rate_hz=s.marker_rate_hz, marker_latency_s=s.marker_latency_s)
+    return Devices(
+        clock=world.clock,
+        gaze=SimGazeSource(world),
+        marker=SimMarkerSource(world),
+        arm=SimArm(world),
+        work_volume=DEFAULT_WORK_VOLUME,
+        sim_world=world,
+    )

@@ -1,0 +1,118 @@
+"""The simulated world: the MuJoCo arm and the simulated participant on one simulated clock.
+
+``advance_to(t)`` steps the physics at the model's timestep, the participant's eye
+cameras at their frame rate (120 Hz) and the marker stream at its rate, and buffers
+the samples each device will hand out on its next ``poll``. The participant looks at
+what ``attend`` says: the calibration marker (the arm's end point), one of the objects
+on the table, or nothing in particular (a point beyond the table).
+
+Samples are stamped on arrival: the marker stream can be given a transport latency
+(motion capture over a network) so calibration has a real lag to find.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from typing import Literal
+
+from backend.clock import SimClock
+from backend.types import BinocularSample, MarkerSample, Vec3
+from sim.arm_sim import ArmSim
+from sim.participant import SimParticipant
+
+# Where the participant rests their eyes when told to look at nothing [cm, world]:
+# straight ahead across the table, beyond the work volume.
+REST_GAZE_CM = Vec3(0.0, 0.0, 20.0)
+
+
+class SimWorld:
+    def __init__(
+        self,
+        arm: ArmSim,
+        participant: SimParticipant,
+        *,
+        marker_rate_hz: float = 120.0,
+        marker_latency_s: float = 0.0,
+        clock: SimClock | None = None,
+    ) -> None:
+        self.arm = arm
+        self.participant = participant
+        self.clock = clock or SimClock()
+        self.lock = threading.RLock()
+        self.marker_rate_hz = marker_rate_hz
+        self.marker_latency_s = marker_latency_s
+        self._camera_period_s = 1.0 / participant.camera_rate_hz
+        self._marker_period_s = 1.0 / marker_rate_hz
+        self._next_frame_s = self.clock.now()
+        self._next_marker_s = self.clock.now()
+        self._gaze_out: deque[BinocularSample] = deque(maxlen=100_000)
+        # Marker samples wait here until their arrival time (measurement + latency).
+        self._marker_in_flight: deque[MarkerSample] = deque()
+        self._marker_out: deque[MarkerSample] = deque(maxlen=100_000)
+        self._attending: str | None = None
+
+    # -- what the participant looks at ----------------------------------------------------
+    @property
+    def attending(self) -> str | None:
+        return self._attending
+
+    def attend(self, target: str | None) -> None:
+        """``"marker"``, an object's name, or None (look at nothing in particular)."""
+        with self.lock:
+            if target is not None and target != "marker" and target not in self.arm.object_positions_cm():
+                from backend.errors import NotFoundError
+
+                names = ", ".join(sorted(self.arm.object_positions_cm()))
+                raise NotFoundError(f"no object called {target!r} in the simulated scene; choose one of: {names}")
+            self._attending = target
+
+    def attend_marker(self) -> None:
+        self.attend("marker")
+
+    def wink(self, eye: Literal["left", "right"], duration_s: float = 0.4) -> None:
+        with self.lock:
+            self.participant.schedule_wink(eye, self.clock.now() + 0.05, duration_s)
+
+    def object_positions_cm(self) -> dict[str, Vec3]:
+        with self.lock:
+            return self.arm.object_positions_cm()
+
+    def _gaze_target_cm(self) -> Vec3:
+        if self._attending is None:
+            return REST_GAZE_CM
+        if self._attending == "marker":
+            return self.arm.marker_xyz_cm()
+        return self.arm.object_positions_cm()[self._attending]
+
+    # -- time -----------------------------------------------------------------------------
+    def advance_to(self, t_s: float) -> None:
+        with self.lock:
+            dt = self.arm.timestep_s
+            now = self.clock.now()
+            while now + dt <= t_s + 1e-12:
+                now += dt
+                self.arm.advance(dt)
+                self.clock.advance_to(now)
+                while self._next_frame_s <= now + 1e-12:
+                    self._gaze_out.append(self.participant.step(self._next_frame_s, self._gaze_target_cm()))
+                    self._next_frame_s += self._camera_period_s
+                while self._next_marker_s <= now + 1e-12:
+                    self._marker_in_flight.append(
+                        MarkerSample(self._next_marker_s + self.marker_latency_s, self.arm.marker_xyz_cm())
+                    )
+                    self._next_marker_s += self._marker_period_s
+                while self._marker_in_flight and self._marker_in_flight[0].t_s <= now + 1e-12:
+                    self._marker_out.append(self._marker_in_flight.popleft())
+
+    def drain_gaze(self) -> list[BinocularSample]:
+        with self.lock:
+            out = list(self._gaze_out)
+            self._gaze_out.clear()
+            return out
+
+    def drain_markers(self) -> list[MarkerSample]:
+        with self.lock:
+            out = list(self._marker_out)
+            self._marker_out.clear()
+            return out
