@@ -1,0 +1,161 @@
+// Talking to the console's JSON API (/api/v1) and small helpers shared by the pages.
+// Every error that reaches the user says what to do next.
+
+export const API = "/api/v1";
+
+export class ApiError extends Error {
+  constructor(message, status) {
+    super(message);
+    this.status = status;
+  }
+}
+
+const FIELD_NAMES = { code: "Code", notes: "Notes", participant_id: "Participant", method: "Method" };
+
+// FastAPI answers 422 with a list of {loc, msg}; our own errors with a sentence.
+function detailText(detail) {
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail)) {
+    return detail
+      .map((d) => {
+        const field = Array.isArray(d.loc) ? d.loc[d.loc.length - 1] : "";
+        const name = FIELD_NAMES[field] || field;
+        return name ? `${name}: ${d.msg}` : d.msg;
+      })
+      .join(". ");
+  }
+  return "";
+}
+
+export async function api(path, { method = "GET", body, signal } = {}) {
+  let resp;
+  try {
+    resp = await fetch(API + path, {
+      method,
+      headers: body === undefined ? {} : { "Content-Type": "application/json" },
+      body: body === undefined ? undefined : JSON.stringify(body),
+      signal,
+      cache: "no-store",
+    });
+  } catch (err) {
+    if (err && err.name === "AbortError") throw err;
+    throw new ApiError(
+      "The console server is not answering. Check that it is running, then reload this page.",
+      0,
+    );
+  }
+  let data = null;
+  const text = await resp.text();
+  if (text) {
+    try {
+      data = JSON.parse(text);
+    } catch {
+      data = null;
+    }
+  }
+  if (!resp.ok) {
+    const msg =
+      (data && detailText(data.detail)) ||
+      `The server answered ${resp.status} ${resp.statusText || ""}. Reload the page and try again; if it persists, check the server log.`;
+    throw new ApiError(msg, resp.status);
+  }
+  return data;
+}
+
+// Element helper: el("td", {class: "num"}, "1.2").
+export function el(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === null || v === undefined || v === false) continue;
+    if (k === "class") node.className = v;
+    else if (k === "text") node.textContent = v;
+    else if (k.startsWith("on") && typeof v === "function") node.addEventListener(k.slice(2), v);
+    else node.setAttribute(k, v === true ? "" : v);
+  }
+  for (const c of children.flat()) {
+    if (c === null || c === undefined || c === false) continue;
+    node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+  return node;
+}
+
+export const $ = (sel, root = document) => root.querySelector(sel);
+
+export function fmt(x, digits = 1) {
+  return typeof x === "number" && Number.isFinite(x) ? x.toFixed(digits) : "–";
+}
+
+export function fmtVec(v, digits = 1) {
+  return Array.isArray(v) ? v.map((x) => fmt(x, digits)).join(", ") : "–";
+}
+
+export function fmtDuration(s) {
+  if (typeof s !== "number" || !Number.isFinite(s) || s < 0) return "–";
+  const m = Math.floor(s / 60);
+  const sec = Math.floor(s % 60);
+  return `${m}:${String(sec).padStart(2, "0")}`;
+}
+
+export function fmtDate(iso) {
+  if (!iso) return "–";
+  const d = new Date(iso);
+  if (Number.isNaN(d.getTime())) return iso;
+  return d.toLocaleString(undefined, { year: "numeric", month: "short", day: "numeric", hour: "2-digit", minute: "2-digit" });
+}
+
+export function pct(x) {
+  return typeof x === "number" && Number.isFinite(x) ? `${(100 * x).toFixed(1)} %` : "–";
+}
+
+// A notice box (error, warn, ok, info) with a title and an optional next step.
+export function showNotice(container, kind, title, text) {
+  container.replaceChildren();
+  if (!title && !text) {
+    container.hidden = true;
+    return;
+  }
+  container.hidden = false;
+  container.append(el("div", { class: `notice notice-${kind}`, role: kind === "error" ? "alert" : "status" }, title ? el("strong", {}, title) : null, text || null));
+}
+
+// Run fn now and then every interval ms; at most one request in flight.
+export function poll(fn, intervalMs) {
+  let stopped = false;
+  let timer = null;
+  const tick = async () => {
+    if (stopped) return;
+    try {
+      await fn();
+    } finally {
+      if (!stopped) timer = setTimeout(tick, intervalMs);
+    }
+  };
+  tick();
+  return () => {
+    stopped = true;
+    if (timer) clearTimeout(timer);
+  };
+}
+
+export async function loadParticipants() {
+  return api("/participants");
+}
+
+// Fill a <select> with participants, keeping or setting the chosen id.
+export function fillParticipantSelect(select, participants, chosenId) {
+  const keep = chosenId ?? select.value;
+  select.replaceChildren(el("option", { value: "" }, participants.length ? "Choose a participant…" : "No participants yet"));
+  for (const p of participants) {
+    const label = p.accepted_calibration_id ? `${p.code}` : `${p.code} (not calibrated)`;
+    select.append(el("option", { value: String(p.id) }, label));
+  }
+  if (keep !== undefined && keep !== null && keep !== "") select.value = String(keep);
+}
+
+export const HEALTH_LABEL = {
+  ok: "OK",
+  degraded: "Degraded",
+  fault: "Fault",
+  disconnected: "Disconnected",
+  connecting: "Connecting",
+};
