@@ -185,6 +185,7 @@ class Oculomotor:
         if noise_scale < 0.0:
             raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
         self.params = params
+        p = params
         self._noise = noise_scale
         self._draws = draws
         self.version_az_deg = 0.0
@@ -213,6 +214,12 @@ class Oculomotor:
         self._pending_kind: SaccadeKind = "primary"
         self._last_saccade_end_s = -math.inf
         self._last_primary_end_s = -math.inf
+        # The rate parameter is the observed rate; the hazard outside the refractory period
+        # (plus a typical microsaccade's own duration) must be higher to give it.
+        dead_s = p.microsaccade_refractory_s + p.saccade_duration_intercept_s
+        if p.microsaccade_rate_per_s * dead_s >= 0.9:
+            raise ValueError("microsaccade_rate_per_s is too high for microsaccade_refractory_s")
+        self._micro_hazard_per_s = p.microsaccade_rate_per_s / (1.0 - p.microsaccade_rate_per_s * dead_s)
 
     @property
     def in_saccade(self) -> bool:
@@ -344,7 +351,7 @@ class Oculomotor:
                 and t_s - self._last_saccade_end_s > p.microsaccade_refractory_s
                 and math.hypot(self.pursuit_az_deg_s * cos_el, self.pursuit_el_deg_s)
                 < p.microsaccade_max_pursuit_deg_s
-                and draws.uniform() < 1.0 - math.exp(-noise * p.microsaccade_rate_per_s * dt)
+                and draws.uniform() < 1.0 - math.exp(-noise * self._micro_hazard_per_s * dt)
             ):
                 # Mostly corrective: towards the target plus scatter, capped (Engbert & Kliegl 2004).
                 sc = p.microsaccade_scatter_deg

@@ -753,7 +753,7 @@ class SimParticipant:
         )
 
     def _lid_cover(self, i: int, t_s: float) -> float:
-        """Fraction of the pupil covered by the lid (1 = closed)."""
+        """Fraction of the pupil covered by the lid: 1 while closed, at most the lost fraction otherwise."""
         events = self._lids[i]
         if not events:
             return 0.0
@@ -796,7 +796,7 @@ class SimParticipant:
             lost_frame = True
         outlier = noise.outlier_prob_per_frame > 0 and art.uniform() < noise.outlier_prob_per_frame
         k = self._lid_cover(i, t_s)
-        if lost_frame or k >= p.lid_cover_lost_fraction:
+        if lost_frame or k >= 1.0:
             return PupilObs.lost()
         pos, rot = self._head_pos, self._head_rot
         x, y, px_per_cm, cos_view = _image_of_pupil(eye, pos, rot, az, el)
