@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import math
 
-from backend.types import ArmCommand, ArmState, BinocularSample, DeviceHealth, DeviceStatus, MarkerSample, Vec3, WorkVolume
+from backend.types import (
+    ArmCommand,
+    ArmState,
+    BinocularSample,
+    DeviceHealth,
+    DeviceStatus,
+    MarkerSample,
+    Vec3,
+    WorkVolume,
+)
 from sim.world import SimWorld
 
 
@@ -70,10 +79,10 @@ class SimArm(_SimDevice):
 
     kind = "arm (MuJoCo)"
 
-    def __init__(self, world: SimWorld, max_speed_cm_s: float = 20.0) -> None:
-        super().__init__(world, f"sim-arm ({world.arm.model_source})")
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__(world, f"sim-arm ({world.arm.arm.source} model)")
         self.reach_volume: WorkVolume = world.arm.reach_volume
-        self.max_speed_cm_s = max_speed_cm_s
+        self.max_speed_cm_s = world.arm.max_speed_cm_s
         self._stopped = False
 
     def send(self, cmd: ArmCommand) -> ArmCommand:
@@ -99,15 +108,9 @@ class SimArm(_SimDevice):
 
     def state(self) -> ArmState:
         with self.world.lock:
-            arm = self.world.arm
-            return ArmState(
-                t_s=self.world.clock.now(),
-                joint_pos_rad=tuple(float(q) for q in arm.joint_positions()),
-                ee_xyz_cm=arm.marker_xyz_cm(),
-                gripper=arm.gripper_state(),
-                moving=arm.moving,
-                stopped=self._stopped,
-            )
+            s = self.world.arm.state()
+            # Stamped on the world's clock; stopped is this device's latch (stop until resume).
+            return ArmState(self.world.clock.now(), s.joint_pos_rad, s.ee_xyz_cm, s.gripper, s.moving, self._stopped)
 
     def home_xyz_cm(self) -> Vec3:
         return self.world.arm.home_xyz_cm()

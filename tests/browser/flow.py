@@ -1,0 +1,140 @@
+"""The clinician's journey through the console, step by step, shared by the browser tests.
+
+Each step drives the page the way a clinician would (labels, buttons) and checks what
+they should see. Screenshots are written to ``artifacts`` with the given prefix.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+LOCAL_HOSTS = {"127.0.0.1", "localhost"}
+
+
+def block_internet(context: Any) -> list[str]:
+    """Abort and record every request that would leave this machine (pages and iframes)."""
+    outside: list[str] = []
+
+    def handle(route: Any) -> None:
+        url = route.request.url
+        parsed = urlparse(url)
+        if parsed.scheme in ("data", "blob", "about") or parsed.hostname in LOCAL_HOSTS:
+            route.continue_()
+        else:
+            outside.append(url)
+            route.abort()
+
+    context.route("**/*", handle)
+    return outside
+
+
+def shot(page: Any, artifacts: Path, name: str) -> Path:
+    path = artifacts / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def devices_page(page: Any, base: str, artifacts: Path, prefix: str) -> None:
+    page.goto(base + "/")
+    page.locator("#devices tbody tr[data-device]").first.wait_for(timeout=30_000)
+    assert page.locator("#devices .badge").count() >= 1
+    shot(page, artifacts, f"{prefix}01_devices")
+
+
+def create_participant(page: Any, base: str, code: str, artifacts: Path, prefix: str) -> None:
+    page.goto(base + "/participants")
+    page.get_by_label("Code").fill(code)
+    page.get_by_label("Notes").fill("Browser test participant; seated 60 cm from the table.")
+    page.get_by_role("button", name="Create participant").click()
+    row = page.locator(f'#participants tr[data-participant="{code}"]')
+    row.wait_for(timeout=15_000)
+    assert row.get_by_role("link", name="Calibrate").get_attribute("href").startswith("/calibration?participant_id=")
+    # A duplicate code is refused with the API's message shown next to the field.
+    page.get_by_label("Code").fill(code)
+    page.get_by_role("button", name="Create participant").click()
+    err = page.locator("#code-error")
+    err.wait_for(state="visible", timeout=15_000)
+    assert err.inner_text().strip(), "the duplicate-code error must say what to do"
+    shot(page, artifacts, f"{prefix}02_participants")
+    page.get_by_label("Code").fill("")
+
+
+def open_calibration_for(page: Any, base: str, code: str) -> None:
+    page.goto(base + "/participants")
+    page.locator(f'#participants tr[data-participant="{code}"]').get_by_role("link", name="Calibrate").click()
+    page.wait_for_url(re.compile(r".*/calibration\?participant_id=\d+"))
+    selected = page.locator("#participant option:checked").inner_text()
+    assert code in selected, f"the participant from the link should be preselected, got {selected!r}"
+
+
+def check_view3d(page: Any, timeout_ms: float = 90_000) -> None:
+    """The embedded Viser view loads and draws (a canvas appears inside the iframe)."""
+    frame = page.frame_locator("iframe#view3d")
+    frame.locator("canvas").first.wait_for(state="attached", timeout=timeout_ms)
+
+
+def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) -> None:
+    page.get_by_label("Gaussian process").check()
+    page.get_by_role("button", name="Start calibration").click()
+    # Live progress: the phase moves on and points are counted.
+    page.wait_for_function(
+        "() => ['trajectory','validation','fitting'].some(s => document.querySelector('#steps li.now')?.dataset.step === s)",
+        timeout=timeout_ms,
+    )
+    page.wait_for_function("() => parseInt(document.querySelector('#accepted').textContent) > 0", timeout=timeout_ms)
+    shot(page, artifacts, f"{prefix}03_calibration_running")
+    page.locator("#results").wait_for(state="visible", timeout=timeout_ms)
+    # Results: both tables with the GP and the polynomial baseline side by side, both plots.
+    for table in ("#table-split", "#table-validation"):
+        headers = page.locator(f"{table} thead th").all_text_contents()
+        assert any("Gaussian" in h for h in headers), headers
+        assert any("Polynomial" in h for h in headers), headers
+        assert page.locator(f"{table} tbody tr").count() >= 6
+        assert re.search(r"\d", page.locator(f'{table} tr[data-metric="euclid"]').inner_text())
+    for img in ("#plot-tvp", "#plot-hist"):
+        page.wait_for_function(f"() => document.querySelector('{img}').complete && document.querySelector('{img}').naturalWidth > 0", timeout=60_000)
+    page.locator("#results").scroll_into_view_if_needed()
+    shot(page, artifacts, f"{prefix}04_calibration_result")
+
+
+def accept_calibration(page: Any, artifacts: Path, prefix: str) -> None:
+    page.get_by_role("button", name="Accept this calibration").click()
+    page.locator("#result-status .badge-accepted").wait_for(timeout=15_000)
+    link = page.get_by_role("link", name="Go to live control →")
+    link.wait_for(timeout=15_000)
+    shot(page, artifacts, f"{prefix}05_calibration_accepted")
+    link.click()
+    page.wait_for_url(re.compile(r".*/control\?participant_id=\d+"))
+
+
+def participant_screen(page: Any, base: str, artifacts: Path, prefix: str) -> None:
+    page.goto(base + "/calibration/participant")
+    page.get_by_role("button", name=re.compile("Tap to enable sound")).click()
+    page.get_by_role("button", name=re.compile("Sound on")).wait_for(timeout=10_000)
+    size = page.evaluate("() => parseFloat(getComputedStyle(document.querySelector('#instruction')).fontSize)")
+    assert size >= 40, f"the participant's instruction must be very large, got {size}px"
+    shot(page, artifacts, f"{prefix}06_participant_screen")
+
+
+def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | None, timeout_ms: float) -> None:
+    page.get_by_role("button", name="Start live control").click()
+    page.locator("#state-banner.state-running").wait_for(timeout=30_000)
+    panel = page.locator("#sim-panel")
+    panel.wait_for(state="visible", timeout=30_000)
+    look = panel.locator("#sim-objects button").first if object_name is None else panel.get_by_role("button", name=f"Look at {object_name}")
+    look.click()
+    page.wait_for_function("() => /\\(-?\\d/.test(document.querySelector('#gaze').textContent)", timeout=timeout_ms)
+    page.wait_for_function("() => document.querySelector('#last-command').textContent.includes('Move')", timeout=timeout_ms)
+    shot(page, artifacts, f"{prefix}07_live_control")
+    # The emergency stop by keyboard (Space) takes effect, then by the button.
+    page.keyboard.press("Space")
+    page.locator("#state-banner.state-estop").wait_for(timeout=15_000)
+    assert page.get_by_role("button", name="Reset emergency stop").is_enabled()
+    shot(page, artifacts, f"{prefix}08_emergency_stop")
+    page.get_by_role("button", name="Reset emergency stop").click()
+    page.wait_for_function("() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000)
+    page.get_by_role("button", name=re.compile("EMERGENCY STOP")).click()
+    page.locator("#state-banner.state-estop").wait_for(timeout=15_000)

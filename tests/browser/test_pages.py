@@ -1,0 +1,84 @@
+"""The console pages against the in-memory fake API (fast; the real app is in test_console.py)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.browser import flow
+from tests.browser.conftest import ServedApp, free_port
+from tests.browser.fakeapi import create_fake_app
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def fake_console() -> Iterator[str]:
+    from backend.view3d.demo import demo_snapshot
+    from backend.view3d.scene import Scene3D, iframe_url, start_viser
+
+    server = start_viser(port=free_port())
+    scene = Scene3D(server)
+    stop = threading.Event()
+
+    def animate() -> None:
+        t0 = time.monotonic()
+        while not stop.is_set():
+            scene.update(demo_snapshot(time.monotonic() - t0))
+            stop.wait(0.05)
+
+    thread = threading.Thread(target=animate, daemon=True)
+    thread.start()
+    try:
+        with ServedApp(create_fake_app(viser_url=iframe_url(server), calibration_s=5.0)) as served:
+            yield served.url
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        server.stop()
+
+
+def test_clinician_journey_on_the_fake_api(fake_console: str, page: Any, artifacts: Path) -> None:
+    outside = flow.block_internet(page.context)
+    prefix = "fake_"
+    flow.devices_page(page, fake_console, artifacts, prefix)
+    flow.create_participant(page, fake_console, "P01", artifacts, prefix)
+    flow.open_calibration_for(page, fake_console, "P01")
+    flow.check_view3d(page)
+    flow.run_calibration(page, artifacts, prefix, timeout_ms=60_000)
+    flow.accept_calibration(page, artifacts, prefix)
+    flow.live_control(page, artifacts, prefix, "green block", timeout_ms=30_000)
+    flow.participant_screen(page, fake_console, artifacts, prefix)
+    assert outside == [], f"pages tried to reach the internet: {outside}"
+    assert page.js_errors == [], page.js_errors
+
+
+def test_live_control_without_accepted_calibration_says_what_to_do(fake_console: str, page: Any) -> None:
+    page.goto(fake_console + "/participants")
+    page.get_by_label("Code").fill("P02")
+    page.get_by_role("button", name="Create participant").click()
+    page.locator('#participants tr[data-participant="P02"]').get_by_role("link", name="Live control").click()
+    page.locator("#state-banner").wait_for()
+    reset = page.get_by_role("button", name="Reset emergency stop")
+    page.wait_for_timeout(500)
+    if reset.is_enabled():
+        reset.click()
+    page.get_by_role("button", name="Start live control").click()
+    notice = page.locator("#control-error .notice-error")
+    notice.wait_for(timeout=15_000)
+    assert "calibrat" in notice.inner_text().lower()
+    assert notice.get_by_role("link", name="Go to calibration →").count() == 1
+
+
+def test_escape_key_triggers_the_emergency_stop(fake_console: str, page: Any) -> None:
+    page.goto(fake_console + "/control")
+    page.locator("#state-banner").wait_for()
+    page.keyboard.press("Escape")
+    page.locator("#state-banner.state-estop").wait_for(timeout=15_000)
+    page.get_by_role("button", name="Reset emergency stop").click()
+    page.wait_for_function("() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000)

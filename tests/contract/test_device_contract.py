@@ -1,0 +1,172 @@
+"""The contract every device implementation passes (simulated today; serial and network drivers join here).
+
+Each implementation is given as a fixture that yields the device and a function that
+lets time pass for it (simulated time for the MuJoCo world; wall time for real ports).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+from backend.devices import ArmDevice, Device, GazeSource, MarkerSource
+from backend.runtime.registry import Devices
+from backend.types import ArmCommand, DeviceHealth, GripperState, Vec3
+
+
+@dataclass
+class Rig:
+    device: Any
+    advance: Callable[[float], None]  # let dt seconds of device time pass
+    now: Callable[[], float]
+
+
+def _sim_rig(devices: Devices, device: object) -> Rig:
+    world = devices.sim_world
+    assert world is not None
+    return Rig(device, lambda dt: world.advance_to(world.clock.now() + dt), world.clock.now)
+
+
+@pytest.fixture(params=["sim"])
+def gaze_rig(request: pytest.FixtureRequest, sim_devices: Devices) -> Iterator[Rig]:
+    assert sim_devices.sim_world is not None
+    sim_devices.sim_world.attend_marker()
+    yield _sim_rig(sim_devices, sim_devices.gaze)
+
+
+@pytest.fixture(params=["sim"])
+def marker_rig(request: pytest.FixtureRequest, sim_devices: Devices) -> Iterator[Rig]:
+    yield _sim_rig(sim_devices, sim_devices.marker)
+
+
+@pytest.fixture(params=["sim"])
+def arm_rig(request: pytest.FixtureRequest, sim_devices: Devices) -> Iterator[Rig]:
+    yield _sim_rig(sim_devices, sim_devices.arm)
+
+
+# -- every device -----------------------------------------------------------------------------
+def _lifecycle(d: Device) -> None:
+    assert d.status().health is DeviceHealth.OK
+    d.close()
+    d.close()  # closing twice is harmless
+    assert d.status().health is not DeviceHealth.OK
+    d.open()
+    assert d.status().health is DeviceHealth.OK
+
+
+# -- gaze sources -----------------------------------------------------------------------------
+def test_gaze_source_implements_the_protocol(gaze_rig: Rig) -> None:
+    assert isinstance(gaze_rig.device, GazeSource)
+    _lifecycle(gaze_rig.device)
+
+
+def test_gaze_source_delivers_at_its_rate_in_strictly_increasing_time(gaze_rig: Rig) -> None:
+    source: GazeSource = gaze_rig.device
+    source.poll()
+    times: list[float] = []
+    for _ in range(20):
+        gaze_rig.advance(0.05)
+        batch = source.poll()
+        times += [s.t_s for s in batch]
+        for s in batch:
+            for eye in (s.left, s.right):
+                assert eye.valid == (math.isfinite(eye.x_px) and math.isfinite(eye.y_px))
+                assert 0.0 <= eye.confidence <= 1.0
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert len(times) == pytest.approx(source.nominal_rate_hz * 1.0, rel=0.05)
+    assert times[-1] <= gaze_rig.now() + 1e-9, "no sample from the future"
+
+
+def test_gaze_source_poll_without_new_data_is_empty(gaze_rig: Rig) -> None:
+    source: GazeSource = gaze_rig.device
+    gaze_rig.advance(0.1)
+    source.poll()
+    assert list(source.poll()) == []
+
+
+# -- marker sources -----------------------------------------------------------------------------
+def test_marker_source_implements_the_protocol_and_delivers_finite_positions(marker_rig: Rig) -> None:
+    source: MarkerSource = marker_rig.device
+    assert isinstance(source, MarkerSource)
+    _lifecycle(source)
+    source.poll()
+    marker_rig.advance(0.5)
+    batch = source.poll()
+    assert len(batch) == pytest.approx(source.nominal_rate_hz * 0.5, rel=0.1)
+    assert all(m.valid and all(math.isfinite(v) for v in m.xyz_cm) for m in batch)
+    assert all(b.t_s > a.t_s for a, b in zip(batch, batch[1:], strict=False))
+
+
+# -- arms -----------------------------------------------------------------------------------------
+def test_arm_implements_the_protocol(arm_rig: Rig) -> None:
+    assert isinstance(arm_rig.device, ArmDevice)
+    _lifecycle(arm_rig.device)
+
+
+def test_arm_send_returns_the_command_actually_sent(arm_rig: Rig) -> None:
+    arm: ArmDevice = arm_rig.device
+    inside = arm.reach_volume.centre_cm
+    sent = arm.send(ArmCommand(arm_rig.now(), inside, None, 5.0))
+    assert sent.xyz_cm == pytest.approx(inside)
+    assert sent.max_speed_cm_s == 5.0
+    far = Vec3(500.0, -500.0, 500.0)
+    clamped = arm.send(ArmCommand(arm_rig.now(), far, None, 1e6))
+    assert arm.reach_volume.contains(clamped.xyz_cm)
+    assert clamped.max_speed_cm_s <= arm.max_speed_cm_s
+
+
+def test_arm_reaches_a_target_without_exceeding_the_speed_limit(arm_rig: Rig) -> None:
+    arm: ArmDevice = arm_rig.device
+    v = arm.reach_volume
+    target = Vec3(v.min_cm.x + 5, v.max_cm.y - 5, v.max_cm.z - 5)
+    speed = 8.0
+    arm.send(ArmCommand(arm_rig.now(), target, None, speed))
+    prev = arm.state()
+    peak = 0.0
+    for _ in range(600):  # 6 s
+        arm_rig.advance(0.01)
+        s = arm.state()
+        peak = max(peak, s.ee_xyz_cm.distance_to(prev.ee_xyz_cm) / (s.t_s - prev.t_s))
+        prev = s
+    assert prev.ee_xyz_cm.distance_to(target) < 1.0
+    assert not prev.moving
+    assert peak <= speed * 1.15, f"measured {peak:.1f} cm/s against a {speed} cm/s limit"
+
+
+def test_arm_stop_holds_and_latches_until_resume(arm_rig: Rig) -> None:
+    arm: ArmDevice = arm_rig.device
+    v = arm.reach_volume
+    arm.send(ArmCommand(arm_rig.now(), Vec3(v.max_cm.x - 3, v.min_cm.y + 3, v.min_cm.z + 3), None, 10.0))
+    arm_rig.advance(0.5)
+    arm.stop()
+    arm_rig.advance(0.3)  # let it brake
+    held = arm.state().ee_xyz_cm
+    arm.send(ArmCommand(arm_rig.now(), v.centre_cm, None, 10.0))  # ignored while stopped
+    arm_rig.advance(1.0)
+    s = arm.state()
+    assert s.stopped
+    assert s.ee_xyz_cm.distance_to(held) < 0.5
+    arm.resume()
+    arm.send(ArmCommand(arm_rig.now(), v.centre_cm, None, 10.0))
+    arm_rig.advance(4.0)
+    assert arm.state().ee_xyz_cm.distance_to(v.centre_cm) < 1.0
+
+
+def test_arm_gripper_closes_and_opens(arm_rig: Rig) -> None:
+    arm: ArmDevice = arm_rig.device
+    here = arm.state().ee_xyz_cm
+    arm.send(ArmCommand(arm_rig.now(), here, True, 5.0))
+    arm_rig.advance(1.5)
+    assert arm.state().gripper is GripperState.CLOSED
+    arm.send(ArmCommand(arm_rig.now(), here, False, 5.0))
+    arm_rig.advance(1.5)
+    assert arm.state().gripper is GripperState.OPEN
+
+
+def test_arm_home_is_inside_its_reach(arm_rig: Rig) -> None:
+    arm: ArmDevice = arm_rig.device
+    assert arm.reach_volume.contains(arm.home_xyz_cm())
