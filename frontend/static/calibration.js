@@ -48,7 +48,7 @@ async function loadParticipants() {
   try {
     const participants = await api("/participants");
     const fromQuery = document.body.dataset.participantId;
-    fillParticipantSelect(select, participants, fromQuery || undefined);
+    fillParticipantSelect(select, participants, select.value || fromQuery || undefined);
     $("#no-participants").hidden = participants.length > 0;
   } catch (err) {
     showNotice(setupError, "error", "The participant list could not be loaded.", err.message);
@@ -266,6 +266,7 @@ acceptBtn.addEventListener("click", async () => {
   try {
     await api(`/calibrations/${id}/accept`, { method: "POST" });
     renderStatus(await api(`/calibrations/${id}`));
+    await loadParticipants();
   } catch (err) {
     acceptBtn.disabled = false;
     showNotice($("#result-advice"), "error", "The calibration could not be accepted.", err.message);

@@ -40,6 +40,14 @@ window.addEventListener(
   },
   { capture: true },
 );
+// A focused button would otherwise also "click" on the Space key's release.
+window.addEventListener(
+  "keyup",
+  (ev) => {
+    if (ev.code === "Space" || ev.key === " ") ev.preventDefault();
+  },
+  { capture: true },
+);
 
 resetBtn.addEventListener("click", async () => {
   try {
@@ -60,11 +68,10 @@ startBtn.addEventListener("click", async () => {
   try {
     render(await api("/control/start", { method: "POST", body: { participant_id: Number(select.value) } }));
   } catch (err) {
-    const box = showNotice(controlError, "error", "Live control could not start.", err.message);
+    showNotice(controlError, "error", "Live control could not start.", err.message);
     if (err.status === 409 || err.status === 404) {
       controlError.querySelector(".notice")?.append(" ", el("a", { href: `/calibration?participant_id=${select.value}` }, "Go to calibration →"));
     }
-    return box;
   }
 });
 

@@ -59,12 +59,12 @@ soundBtn.addEventListener("click", async () => {
   try {
     if (!audio) audio = new (window.AudioContext || window.webkitAudioContext)();
     if (audio.state === "suspended") await audio.resume();
-    soundBtn.textContent = "🔊 Sound on";
+    $("#sound-label").textContent = "Sound on";
     soundBtn.classList.add("on");
     soundBtn.setAttribute("aria-pressed", "true");
     CUES.point();
   } catch {
-    soundBtn.textContent = "Sound is not available on this device";
+    $("#sound-label").textContent = "Sound is not available on this device";
   }
 });
 

@@ -90,7 +90,12 @@ class FakeWorld:
         self.calibrations: list[dict[str, Any]] = []
         self.session: dict[str, Any] | None = None
         self.calibration_s = calibration_s
-        self.control: dict[str, Any] = {"running": False, "estopped": False, "participant_id": None, "calibration_id": None}
+        self.control: dict[str, Any] = {
+            "running": False,
+            "estopped": False,
+            "participant_id": None,
+            "calibration_id": None,
+        }
         self.events: list[dict[str, Any]] = []
         self.attending: str | None = None
         self.t0 = time.monotonic()
@@ -118,18 +123,33 @@ class FakeWorld:
             return dict(s)
         el = time.monotonic() - s["t0"]
         total = self.calibration_s
-        prep, traj, val, fit = 0.2 * total, 0.5 * total, 0.2 * total, 0.1 * total
+        prep, traj, val = 0.2 * total, 0.5 * total, 0.2 * total
         out = dict(s)
-        out.update(elapsed_s=el, remaining_s=max(total - el, 0.0), fraction=min(el / total, 1.0), validation_total=3)
+        out.update(
+            elapsed_s=el, remaining_s=max(total - el, 0.0), fraction=min(el / total, 1.0), validation_total=3
+        )
         if el < prep:
             out.update(state="preparing", countdown_s=prep - el, instruction="Get ready")
         elif el < prep + traj:
-            out.update(state="trajectory", accepted_points=int((el - prep) * 60), rejected={"blink": int(el)}, instruction="Follow the marker with your eyes")
+            out.update(
+                state="trajectory",
+                accepted_points=int((el - prep) * 60),
+                rejected={"blink": int(el)},
+                instruction="Follow the marker with your eyes",
+            )
         elif el < prep + traj + val:
             k = int((el - prep - traj) / val * 3)
-            out.update(state="validation", accepted_points=int(traj * 60), validation_index=k, instruction="Look at the marker and hold still", rejected={"blink": int(el)})
+            out.update(
+                state="validation",
+                accepted_points=int(traj * 60),
+                validation_index=k,
+                instruction="Look at the marker and hold still",
+                rejected={"blink": int(el)},
+            )
         elif el < total:
-            out.update(state="fitting", accepted_points=int(traj * 60), validation_index=3, instruction="Rest")
+            out.update(
+                state="fitting", accepted_points=int(traj * 60), validation_index=3, instruction="Rest"
+            )
         else:
             cid = len(self.calibrations) + 1
             self.calibrations.append(
@@ -138,7 +158,16 @@ class FakeWorld:
                     "created_at": dt.datetime.now(dt.UTC).isoformat(), "n_points": 290, "validation_mean_cm": 2.1,
                 }
             )  # fmt: skip
-            s.update(state="done", fraction=1.0, remaining_s=0.0, calibration_id=cid, instruction="Rest", validation_index=3, validation_total=3, accepted_points=int(traj * 60))
+            s.update(
+                state="done",
+                fraction=1.0,
+                remaining_s=0.0,
+                calibration_id=cid,
+                instruction="Rest",
+                validation_index=3,
+                validation_total=3,
+                accepted_points=int(traj * 60),
+            )
             out = dict(s)
         return out
 
@@ -158,7 +187,9 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
 
     def make(template: str, page: str):  # type: ignore[no-untyped-def]
         def handler(request: Request, participant_id: int | None = None) -> HTMLResponse:
-            return templates.TemplateResponse(request, template, {"page": page, "viser_url": viser_url, "participant_id": participant_id})
+            return templates.TemplateResponse(
+                request, template, {"page": page, "viser_url": viser_url, "participant_id": participant_id}
+            )
 
         return handler
 
@@ -175,9 +206,21 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
     @app.get(api + "/devices")
     def devices() -> list[dict[str, Any]]:
         return [
-            {"name": "sim participant", "kind": "sim-gaze", "health": "ok", "rate_hz": 120.0, "detail": "simulated binocular pupils"},
+            {
+                "name": "sim participant",
+                "kind": "sim-gaze",
+                "health": "ok",
+                "rate_hz": 120.0,
+                "detail": "simulated binocular pupils",
+            },
             {"name": "sim marker", "kind": "sim-marker", "health": "ok", "rate_hz": 120.0, "detail": ""},
-            {"name": "sim arm", "kind": "sim-arm", "health": "degraded", "rate_hz": 200.0, "detail": "running slower than real time"},
+            {
+                "name": "sim arm",
+                "kind": "sim-arm",
+                "health": "degraded",
+                "rate_hz": 200.0,
+                "detail": "running slower than real time",
+            },
         ]
 
     @app.get(api + "/participants")
@@ -187,8 +230,16 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
     @app.post(api + "/participants", status_code=201)
     def create_participant(body: ParticipantIn) -> dict[str, Any]:
         if any(p["code"] == body.code for p in world.participants):
-            raise HTTPException(409, f"a participant with code {body.code} already exists: choose another code")
-        p = {"id": len(world.participants) + 1, "code": body.code, "notes": body.notes, "created_at": dt.datetime.now(dt.UTC).isoformat(), "accepted_calibration_id": None}
+            raise HTTPException(
+                409, f"a participant with code {body.code} already exists: choose another code"
+            )
+        p = {
+            "id": len(world.participants) + 1,
+            "code": body.code,
+            "notes": body.notes,
+            "created_at": dt.datetime.now(dt.UTC).isoformat(),
+            "accepted_calibration_id": None,
+        }
         world.participants.append(p)
         return p
 
@@ -199,9 +250,24 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
     @app.post(api + "/calibration/session")
     def start(body: StartIn) -> dict[str, Any]:
         with world.lock:
-            if world.session and world.progress()["state"] in ("preparing", "trajectory", "validation", "fitting"):
-                raise HTTPException(409, "a calibration is already running: wait for it to finish or cancel it")
-            world.session = {**world.progress(), "participant_id": body.participant_id, "method": body.method, "t0": time.monotonic(), "state": "preparing", "calibration_id": None, "message": ""}
+            if world.session and world.progress()["state"] in (
+                "preparing",
+                "trajectory",
+                "validation",
+                "fitting",
+            ):
+                raise HTTPException(
+                    409, "a calibration is already running: wait for it to finish or cancel it"
+                )
+            world.session = {
+                **world.progress(),
+                "participant_id": body.participant_id,
+                "method": body.method,
+                "t0": time.monotonic(),
+                "state": "preparing",
+                "calibration_id": None,
+                "message": "",
+            }
             return world.progress()
 
     @app.get(api + "/calibration/session")
@@ -236,7 +302,10 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
             "split": METRICS_GP,
             "validation": {**METRICS_GP, "euclid_mean_cm": 2.1, "n_points": 3},
             "baseline": {"split": METRICS_POLY, "validation": {**METRICS_POLY, "n_points": 3}},
-            "plots": {"true_vs_predicted": f"{api}/calibrations/{cid}/plots/true_vs_predicted.png", "histogram": f"{api}/calibrations/{cid}/plots/histogram.png"},
+            "plots": {
+                "true_vs_predicted": f"{api}/calibrations/{cid}/plots/true_vs_predicted.png",
+                "histogram": f"{api}/calibrations/{cid}/plots/histogram.png",
+            },
         }
 
     @app.get(api + "/calibrations/{cid}/plots/{name}.png")
@@ -273,8 +342,15 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
             "gaze": gaze,
             "fixation_progress": 1.0 if gaze else 0.0,
             "last_command": world.last_command,
-            "last_refusal": None if not c["estopped"] else {"reason": "emergency stop is active", "t_s": world.now()},
-            "arm": {"ee_xyz_cm": world.ee, "gripper": "closed" if world.gripper_closed else "open", "moving": False, "stopped": c["estopped"]},
+            "last_refusal": None
+            if not c["estopped"]
+            else {"reason": "emergency stop is active", "t_s": world.now()},
+            "arm": {
+                "ee_xyz_cm": world.ee,
+                "gripper": "closed" if world.gripper_closed else "open",
+                "moving": False,
+                "stopped": c["estopped"],
+            },
             "events": world.events[-50:],
         }
 
@@ -285,8 +361,13 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
     def control_start(body: ControlIn) -> dict[str, Any]:
         p = next((p for p in world.participants if p["id"] == body.participant_id), None)
         if p is None or p["accepted_calibration_id"] is None:
-            raise HTTPException(409, "this participant has no accepted calibration: calibrate them and accept the result first")
-        world.control.update(running=True, participant_id=p["id"], calibration_id=p["accepted_calibration_id"])
+            raise HTTPException(
+                409,
+                "this participant has no accepted calibration: calibrate them and accept the result first",
+            )
+        world.control.update(
+            running=True, participant_id=p["id"], calibration_id=p["accepted_calibration_id"]
+        )
         event("start", f"live control for {p['code']}")
         return state()
 
@@ -321,7 +402,12 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
         world.attending = body.target
         if body.target and world.control["running"] and not world.control["estopped"]:
             obj = next(o for o in world.objects if o["name"] == body.target)
-            world.last_command = {"kind": "move", "xyz_cm": obj["xyz_cm"], "gripper_closed": None, "t_s": world.now()}
+            world.last_command = {
+                "kind": "move",
+                "xyz_cm": obj["xyz_cm"],
+                "gripper_closed": None,
+                "t_s": world.now(),
+            }
             world.ee = list(obj["xyz_cm"])
             event("move", f"move to {body.target}")
         return sim()
@@ -330,7 +416,12 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
     def wink(body: WinkIn) -> dict[str, Any]:
         if world.control["running"] and not world.control["estopped"]:
             world.gripper_closed = not world.gripper_closed
-            world.last_command = {"kind": "gripper", "xyz_cm": None, "gripper_closed": world.gripper_closed, "t_s": world.now()}
+            world.last_command = {
+                "kind": "gripper",
+                "xyz_cm": None,
+                "gripper_closed": world.gripper_closed,
+                "t_s": world.now(),
+            }
             event("gripper", f"{body.eye} wink: gripper {'closed' if world.gripper_closed else 'open'}")
         return sim()
 

@@ -31,27 +31,35 @@ def block_internet(context: Any) -> list[str]:
     return outside
 
 
-def shot(page: Any, artifacts: Path, name: str) -> Path:
+def shot(page: Any, artifacts: Path, name: str, top: bool = True) -> Path:
+    """A full-page screenshot; scrolled to the top first so the 3-D view is on screen and drawn."""
     path = artifacts / f"{name}.png"
+    if top:
+        page.evaluate("() => window.scrollTo(0, 0)")
+        page.wait_for_timeout(800)
     page.screenshot(path=str(path), full_page=True)
     return path
 
 
 def devices_page(page: Any, base: str, artifacts: Path, prefix: str) -> None:
-    page.goto(base + "/")
+    page.goto(base + "/", wait_until="domcontentloaded")
     page.locator("#devices tbody tr[data-device]").first.wait_for(timeout=30_000)
     assert page.locator("#devices .badge").count() >= 1
     shot(page, artifacts, f"{prefix}01_devices")
 
 
 def create_participant(page: Any, base: str, code: str, artifacts: Path, prefix: str) -> None:
-    page.goto(base + "/participants")
+    page.goto(base + "/participants", wait_until="domcontentloaded")
     page.get_by_label("Code").fill(code)
     page.get_by_label("Notes").fill("Browser test participant; seated 60 cm from the table.")
     page.get_by_role("button", name="Create participant").click()
     row = page.locator(f'#participants tr[data-participant="{code}"]')
     row.wait_for(timeout=15_000)
-    assert row.get_by_role("link", name="Calibrate").get_attribute("href").startswith("/calibration?participant_id=")
+    assert (
+        row.get_by_role("link", name="Calibrate")
+        .get_attribute("href")
+        .startswith("/calibration?participant_id=")
+    )
     # A duplicate code is refused with the API's message shown next to the field.
     page.get_by_label("Code").fill(code)
     page.get_by_role("button", name="Create participant").click()
@@ -63,7 +71,7 @@ def create_participant(page: Any, base: str, code: str, artifacts: Path, prefix:
 
 
 def open_calibration_for(page: Any, base: str, code: str) -> None:
-    page.goto(base + "/participants")
+    page.goto(base + "/participants", wait_until="domcontentloaded")
     page.locator(f'#participants tr[data-participant="{code}"]').get_by_role("link", name="Calibrate").click()
     page.wait_for_url(re.compile(r".*/calibration\?participant_id=\d+"))
     selected = page.locator("#participant option:checked").inner_text()
@@ -76,16 +84,51 @@ def check_view3d(page: Any, timeout_ms: float = 90_000) -> None:
     frame.locator("canvas").first.wait_for(state="attached", timeout=timeout_ms)
 
 
+def open_participant_screen(page: Any) -> Any:
+    """The "Open participant screen" button opens the participant's page in a new window."""
+    with page.expect_popup() as popup_info:
+        page.get_by_role("button", name=re.compile("Open participant screen")).click()
+    screen = popup_info.value
+    screen.set_viewport_size({"width": 1280, "height": 800})
+    screen.wait_for_load_state()
+    screen.get_by_role("button", name=re.compile("Tap to enable sound")).click()
+    screen.get_by_role("button", name=re.compile("Sound on")).wait_for(timeout=10_000)
+    return screen
+
+
 def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) -> None:
+    screen = open_participant_screen(page)
+    page.bring_to_front()
     page.get_by_label("Gaussian process").check()
     page.get_by_role("button", name="Start calibration").click()
-    # Live progress: the phase moves on and points are counted.
+    # The participant's screen counts down, then tells them to follow the marker, in very large text.
+    screen.wait_for_function("() => document.body.classList.contains('phase-trajectory')", timeout=timeout_ms)
+    screen.wait_for_function(
+        "() => /\\d+ points collected/.test(document.querySelector('#points').textContent)",
+        timeout=timeout_ms,
+    )
+    size = screen.evaluate(
+        "() => parseFloat(getComputedStyle(document.querySelector('#instruction')).fontSize)"
+    )
+    assert size >= 40, f"the participant's instruction must be very large, got {size}px"
+    assert "Follow the marker" in screen.locator("#instruction").inner_text()
+    screen.screenshot(path=str(artifacts / f"{prefix}03b_participant_screen_trajectory.png"))
+    # Live progress on the clinician's page: the phase moves on and points are counted.
     page.wait_for_function(
         "() => ['trajectory','validation','fitting'].some(s => document.querySelector('#steps li.now')?.dataset.step === s)",
         timeout=timeout_ms,
     )
-    page.wait_for_function("() => parseInt(document.querySelector('#accepted').textContent) > 0", timeout=timeout_ms)
+    page.wait_for_function(
+        "() => parseInt(document.querySelector('#accepted').textContent) > 0", timeout=timeout_ms
+    )
     shot(page, artifacts, f"{prefix}03_calibration_running")
+    try:
+        screen.wait_for_function(
+            "() => document.body.classList.contains('phase-validation')", timeout=timeout_ms
+        )
+        screen.screenshot(path=str(artifacts / f"{prefix}03c_participant_screen_validation.png"))
+    finally:
+        screen.close()
     page.locator("#results").wait_for(state="visible", timeout=timeout_ms)
     # Results: both tables with the GP and the polynomial baseline side by side, both plots.
     for table in ("#table-split", "#table-validation"):
@@ -95,8 +138,10 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
         assert page.locator(f"{table} tbody tr").count() >= 6
         assert re.search(r"\d", page.locator(f'{table} tr[data-metric="euclid"]').inner_text())
     for img in ("#plot-tvp", "#plot-hist"):
-        page.wait_for_function(f"() => document.querySelector('{img}').complete && document.querySelector('{img}').naturalWidth > 0", timeout=60_000)
-    page.locator("#results").scroll_into_view_if_needed()
+        page.wait_for_function(
+            f"() => document.querySelector('{img}').complete && document.querySelector('{img}').naturalWidth > 0",
+            timeout=60_000,
+        )
     shot(page, artifacts, f"{prefix}04_calibration_result")
 
 
@@ -110,24 +155,23 @@ def accept_calibration(page: Any, artifacts: Path, prefix: str) -> None:
     page.wait_for_url(re.compile(r".*/control\?participant_id=\d+"))
 
 
-def participant_screen(page: Any, base: str, artifacts: Path, prefix: str) -> None:
-    page.goto(base + "/calibration/participant")
-    page.get_by_role("button", name=re.compile("Tap to enable sound")).click()
-    page.get_by_role("button", name=re.compile("Sound on")).wait_for(timeout=10_000)
-    size = page.evaluate("() => parseFloat(getComputedStyle(document.querySelector('#instruction')).fontSize)")
-    assert size >= 40, f"the participant's instruction must be very large, got {size}px"
-    shot(page, artifacts, f"{prefix}06_participant_screen")
-
-
 def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | None, timeout_ms: float) -> None:
     page.get_by_role("button", name="Start live control").click()
     page.locator("#state-banner.state-running").wait_for(timeout=30_000)
     panel = page.locator("#sim-panel")
     panel.wait_for(state="visible", timeout=30_000)
-    look = panel.locator("#sim-objects button").first if object_name is None else panel.get_by_role("button", name=f"Look at {object_name}")
+    look = (
+        panel.locator("#sim-objects button").first
+        if object_name is None
+        else panel.get_by_role("button", name=f"Look at {object_name}")
+    )
     look.click()
-    page.wait_for_function("() => /\\(-?\\d/.test(document.querySelector('#gaze').textContent)", timeout=timeout_ms)
-    page.wait_for_function("() => document.querySelector('#last-command').textContent.includes('Move')", timeout=timeout_ms)
+    page.wait_for_function(
+        "() => /\\(-?\\d/.test(document.querySelector('#gaze').textContent)", timeout=timeout_ms
+    )
+    page.wait_for_function(
+        "() => document.querySelector('#last-command').textContent.includes('Move')", timeout=timeout_ms
+    )
     shot(page, artifacts, f"{prefix}07_live_control")
     # The emergency stop by keyboard (Space) takes effect, then by the button.
     page.keyboard.press("Space")
@@ -135,6 +179,8 @@ def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | Non
     assert page.get_by_role("button", name="Reset emergency stop").is_enabled()
     shot(page, artifacts, f"{prefix}08_emergency_stop")
     page.get_by_role("button", name="Reset emergency stop").click()
-    page.wait_for_function("() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000)
+    page.wait_for_function(
+        "() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000
+    )
     page.get_by_role("button", name=re.compile("EMERGENCY STOP")).click()
     page.locator("#state-banner.state-estop").wait_for(timeout=15_000)

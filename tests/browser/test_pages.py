@@ -18,7 +18,7 @@ pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
-def fake_console() -> Iterator[str]:
+def fake_app() -> Iterator[tuple[str, Any]]:
     from backend.view3d.demo import demo_snapshot
     from backend.view3d.scene import Scene3D, iframe_url, start_viser
 
@@ -35,12 +35,21 @@ def fake_console() -> Iterator[str]:
     thread = threading.Thread(target=animate, daemon=True)
     thread.start()
     try:
-        with ServedApp(create_fake_app(viser_url=iframe_url(server), calibration_s=5.0)) as served:
-            yield served.url
+        app = create_fake_app(viser_url=iframe_url(server), calibration_s=10.0)
+        with ServedApp(app) as served:
+            yield served.url, app
     finally:
         stop.set()
         thread.join(timeout=5)
         server.stop()
+
+
+@pytest.fixture()
+def fake_console(fake_app: tuple[str, Any]) -> str:
+    """The fake console with live control stopped and no emergency stop latched."""
+    url, app = fake_app
+    app.state.world.control.update(running=False, estopped=False, participant_id=None, calibration_id=None)
+    return url
 
 
 def test_clinician_journey_on_the_fake_api(fake_console: str, page: Any, artifacts: Path) -> None:
@@ -53,21 +62,15 @@ def test_clinician_journey_on_the_fake_api(fake_console: str, page: Any, artifac
     flow.run_calibration(page, artifacts, prefix, timeout_ms=60_000)
     flow.accept_calibration(page, artifacts, prefix)
     flow.live_control(page, artifacts, prefix, "green block", timeout_ms=30_000)
-    flow.participant_screen(page, fake_console, artifacts, prefix)
     assert outside == [], f"pages tried to reach the internet: {outside}"
     assert page.js_errors == [], page.js_errors
 
 
 def test_live_control_without_accepted_calibration_says_what_to_do(fake_console: str, page: Any) -> None:
-    page.goto(fake_console + "/participants")
+    page.goto(fake_console + "/participants", wait_until="domcontentloaded")
     page.get_by_label("Code").fill("P02")
     page.get_by_role("button", name="Create participant").click()
     page.locator('#participants tr[data-participant="P02"]').get_by_role("link", name="Live control").click()
-    page.locator("#state-banner").wait_for()
-    reset = page.get_by_role("button", name="Reset emergency stop")
-    page.wait_for_timeout(500)
-    if reset.is_enabled():
-        reset.click()
     page.get_by_role("button", name="Start live control").click()
     notice = page.locator("#control-error .notice-error")
     notice.wait_for(timeout=15_000)
@@ -76,9 +79,11 @@ def test_live_control_without_accepted_calibration_says_what_to_do(fake_console:
 
 
 def test_escape_key_triggers_the_emergency_stop(fake_console: str, page: Any) -> None:
-    page.goto(fake_console + "/control")
+    page.goto(fake_console + "/control", wait_until="domcontentloaded")
     page.locator("#state-banner").wait_for()
     page.keyboard.press("Escape")
     page.locator("#state-banner.state-estop").wait_for(timeout=15_000)
     page.get_by_role("button", name="Reset emergency stop").click()
-    page.wait_for_function("() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000)
+    page.wait_for_function(
+        "() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000
+    )
