@@ -8,9 +8,10 @@ Units are in the field names. Lengths at the boundary are centimetres (the paper
 unit for the work volume and the calibration error); image positions are pixels
 with the origin at the top-left pixel's centre (0-based), x right, y down.
 
-World frame (the robot base frame): origin at the arm's base on the table top,
-x to the participant's right, y away from the robot towards the participant,
-z up. The participant sits on the +y side looking towards -y.
+World frame (the robot base frame, right-handed): origin at the arm's base on the
+table top, y from the robot towards the participant, z up, so x points to the robot's
+right, which is the participant's left. The participant sits on the +y side looking
+towards -y (their left eye has the larger x).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Geometry (world frame of ``backend.types``, cm; the participant sits at +y facing -y):
 the head pose places the two eye rotation centres at +-IPD/2 along the head's x
-axis, the right eye on the +x side as the ``backend.types`` docstring names it.
+axis; facing -y, the participant's left eye is on the +x side, the right eye on -x.
 Each eye's *visual axis* comes from the oculomotor state (``sim.oculomotor``),
 which converges both visual axes on the attended target. The *optical axis* is the
 visual axis turned by the participant's angle kappa (fixed in the eye, carried
@@ -327,13 +327,14 @@ class HeadPose:
         return HeadPose(params.head_position_cm, _IDENTITY)
 
     def eye_centres_world_cm(self, interpupillary_distance_mm: float) -> tuple[Vec3, Vec3]:
-        """(left, right) eye rotation centres; the right eye is on the head's +x side."""
+        """(left, right) eye rotation centres. The face looks towards -y, so the participant's
+        left eye is on the head's +x side and the right eye on its -x side."""
         h = 0.5 * interpupillary_distance_mm / _MM_PER_CM
         r = self.rotation_head_to_world
         p = self.position_cm
         return (
-            Vec3(p[0] - h * r[0], p[1] - h * r[3], p[2] - h * r[6]),
             Vec3(p[0] + h * r[0], p[1] + h * r[3], p[2] + h * r[6]),
+            Vec3(p[0] - h * r[0], p[1] - h * r[3], p[2] - h * r[6]),
         )
 
 
@@ -387,7 +388,7 @@ def _angles_to(src: tuple[float, float, float], dst: tuple[float, float, float])
 class _Eye:
     """Per-eye constants, precomputed once per ParticipantParams."""
 
-    sign: float  # -1 left (head -x), +1 right (head +x)
+    sign: float  # +1 left (head +x), -1 right (head -x): the face looks towards -y
     offset_x_cm: float  # rotation centre along head x
     o0: tuple[float, float, float]  # optical axis in the head frame at primary position
     radius_cm: float
@@ -495,21 +496,21 @@ def _eyes_for(params: ParticipantParams) -> tuple[_Eye, _Eye]:
     eyes: list[_Eye] = []
     for sign, centre, kappa_n, kappa_u, strab in (
         (
-            -1.0,
+            1.0,
             centres[0],
             params.kappa_nasal_left_deg,
             params.kappa_up_left_deg,
             params.strabismus_eye == "left",
         ),
         (
-            1.0,
+            -1.0,
             centres[1],
             params.kappa_nasal_right_deg,
             params.kappa_up_right_deg,
             params.strabismus_eye == "right",
         ),
     ):
-        # Nasal is towards the midline: +x for the left eye, -x for the right one. The optical
+        # Nasal is towards the midline: -x for the left eye, +x for the right one. The optical
         # axis lies temporal of and below the visual axis by kappa.
         o0 = _direction(sign * kappa_n, -kappa_u)
         strab_az = -sign * params.strabismus_nasal_deg if strab else 0.0
@@ -557,10 +558,14 @@ def build_cameras(params: ParticipantParams) -> tuple[CameraModel, CameraModel]:
 def _desired(
     eyes: tuple[_Eye, _Eye], pos: tuple[float, float, float], r: Mat3, target: tuple[float, float, float]
 ) -> DesiredAngles:
-    """Version and vergence [deg] that put both visual axes through the target."""
+    """Version and vergence [deg] that put both visual axes through the target.
+
+    Horizontal vergence is positive when the eyes converge: the right eye (at -x) turns
+    towards +x and the left eye (at +x) towards -x.
+    """
     la, le = _angles_to(_eye_centre(eyes[0], pos, r), target)
     ra, re = _angles_to(_eye_centre(eyes[1], pos, r), target)
-    return 0.5 * (la + ra), 0.5 * (le + re), la - ra, le - re
+    return 0.5 * (la + ra), 0.5 * (le + re), ra - la, le - re
 
 
 def project_pupils(
@@ -746,9 +751,9 @@ class SimParticipant:
         hv, vv = 0.5 * oc.vergence_h_deg, 0.5 * oc.vergence_v_deg
         le, re = self._eyes
         return (
-            oc.version_az_deg + hv + le.strab_az_deg,
+            oc.version_az_deg - hv + le.strab_az_deg,
             oc.version_el_deg + vv + le.strab_el_deg,
-            oc.version_az_deg - hv + re.strab_az_deg,
+            oc.version_az_deg + hv + re.strab_az_deg,
             oc.version_el_deg - vv + re.strab_el_deg,
         )
 

@@ -112,7 +112,9 @@ def test_sampled_participants_are_plausible_and_vary() -> None:
 # ------------------------------------------------------------------ geometry
 
 
-def test_nearer_target_increases_left_minus_right_pupil_x() -> None:
+def test_nearer_target_decreases_left_minus_right_pupil_x() -> None:
+    # The cameras face the participant, so image x runs along world +x (the participant's
+    # left): converging eyes move the left pupil to smaller x and the right one to larger x.
     params = ParticipantParams()
     head = HeadPose.default(params)
     for x, z in ((0.0, 18.0), (-15.0, 5.0), (15.0, 30.0)):
@@ -120,8 +122,8 @@ def test_nearer_target_increases_left_minus_right_pupil_x() -> None:
         for y in np.linspace(20.0, 40.0, 11):  # y grows towards the participant
             left, right = project_pupils(params, head, Vec3(x, float(y), z))
             diffs.append(left.x_px - right.x_px)
-        assert np.all(np.diff(diffs) > 0.0), diffs
-        assert diffs[-1] - diffs[0] > 3.0  # ~3-4 deg of vergence on a 10.5 mm lever at 10 px/mm
+        assert np.all(np.diff(diffs) < 0.0), diffs
+        assert diffs[0] - diffs[-1] > 3.0  # ~3-4 deg of vergence on a 10.5 mm lever at 10 px/mm
 
 
 def test_looking_right_and_up_moves_both_pupils_the_same_way() -> None:
@@ -184,10 +186,10 @@ def test_kappa_moves_the_pupils_temporally_but_not_the_fixation_point() -> None:
     sp1.step(0.0, target)
     (l0, r0), (l1, r1) = sp0.pupil_centres_world_cm, sp1.pupil_centres_world_cm
     # The optical axis lies temporal of the visual axis: 2 deg more kappa moves each pupil
-    # ~0.37 mm temporally (the left eye's temporal side is -x, the right eye's +x).
+    # ~0.37 mm temporally (the left eye's temporal side is +x, the right eye's -x).
     lever_cm = base.rotation_centre_to_pupil_mm / 10.0 * math.radians(2.0)
-    assert l0.x - l1.x == pytest.approx(lever_cm, rel=0.1)
-    assert r1.x - r0.x == pytest.approx(lever_cm, rel=0.1)
+    assert l1.x - l0.x == pytest.approx(lever_cm, rel=0.1)
+    assert r0.x - r1.x == pytest.approx(lever_cm, rel=0.1)
     for sp in (sp0, sp1):
         assert sp.true_fixation_point_cm().distance_to(target) < 1e-6
 
@@ -204,7 +206,7 @@ def test_strabismus_deviates_one_eye_and_moves_the_fixation_point() -> None:
     assert sp1.true_fixation_point_cm().y > target.y + 3.0
     (l0, r0), (l1, r1) = sp0.pupil_centres_world_cm, sp1.pupil_centres_world_cm
     assert l1 == l0
-    assert r0.x - r1.x == pytest.approx(base.rotation_centre_to_pupil_mm / 10.0 * math.radians(3.0), rel=0.1)
+    assert r1.x - r0.x == pytest.approx(base.rotation_centre_to_pupil_mm / 10.0 * math.radians(3.0), rel=0.1)
     # The deviated eye's camera was centred on it at setup, the other camera is unchanged.
     assert build_cameras(squint)[0] == build_cameras(base)[0]
 
@@ -478,7 +480,7 @@ def test_state_for_the_3d_view() -> None:
     sp = SimParticipant(params, 0)
     sp.step(0.0, CENTRE)
     left, right = sp.eye_centres_world_cm
-    assert left.x < 0 < right.x
+    assert right.x < 0 < left.x  # facing -y, the left eye is on the +x side
     assert left.distance_to(right) == pytest.approx(params.interpupillary_distance_mm / 10.0, abs=1e-3)
     pl, pr = sp.pupil_centres_world_cm
     assert pl.distance_to(left) == pytest.approx(params.rotation_centre_to_pupil_mm / 10.0)
