@@ -209,6 +209,7 @@ class Scene3D:
         self._validation: list[Any] = []
         self._validation_key: tuple[Vec3, ...] = ()
         self._path_source: object | None = None
+        self._skipped: set[str] = set()
         self.updates = 0
         sc = server.scene
         with server.atomic():
@@ -368,7 +369,18 @@ class Scene3D:
             if entry is None or entry.shape_key != key:
                 if entry is not None:
                     entry.handle.remove()
-                entry = _GeomHandle(self._add_geom(geom), key)
+                handle = self._add_geom(geom)
+                if handle is None:
+                    if geom.name not in self._skipped:
+                        self._skipped.add(geom.name)
+                        log.warning(
+                            "3-D view: arm geom %r of type %r cannot be drawn; it is left out",
+                            geom.name,
+                            geom.type,
+                        )
+                    self._arm.pop(geom.name, None)
+                    continue
+                entry = _GeomHandle(handle, key)
                 self._arm[geom.name] = entry
             entry.handle.position = _m(geom.pos_cm)
             entry.handle.wxyz = geom.quat_wxyz
@@ -382,7 +394,8 @@ class Scene3D:
             self.ee_label.position = _m((ee.x + 2.0, ee.y, ee.z + 4.0))
             self.ee_label.text = f"gripper {snap.gripper.value}" + (" · moving" if snap.arm_moving else "")
 
-    def _add_geom(self, geom: ArmGeom) -> Any:
+    def _add_geom(self, geom: ArmGeom) -> Any | None:
+        """A handle for ``geom``, or None for what cannot be drawn (infinite planes, empty meshes)."""
         sc = self._server.scene
         name = f"/arm/{_safe(geom.name)}"
         colour, opacity = _rgb(geom.rgba), _opacity(geom.rgba)
@@ -396,10 +409,21 @@ class Scene3D:
         if geom.type == "capsule":
             verts, faces = capsule_mesh(s[0], s[1])
             return sc.add_mesh_simple(name, verts, faces, color=colour, opacity=opacity)
-        if geom.mesh_vertices_cm is None or geom.mesh_faces is None:
-            raise ValueError(
-                f"Arm geom {geom.name!r} is a mesh without vertices or faces: give both, or a primitive type."
+        if geom.type == "ellipsoid" and len(s) >= 3:
+            return sc.add_icosphere(
+                name, radius=1.0, color=colour, opacity=opacity, subdivisions=2, scale=(s[0], s[1], s[2])
             )
+        if geom.type == "plane":
+            if len(s) < 2 or s[0] <= 0 or s[1] <= 0:
+                return None
+            return sc.add_box(name, color=colour, dimensions=(2 * s[0], 2 * s[1], 0.002), opacity=opacity)
+        if (
+            geom.type != "mesh"
+            or geom.mesh_vertices_cm is None
+            or geom.mesh_faces is None
+            or len(geom.mesh_faces) == 0
+        ):
+            return None
         verts = (np.asarray(geom.mesh_vertices_cm, dtype=np.float64) * CM).astype(np.float32)
         return sc.add_mesh_simple(
             name, verts, np.asarray(geom.mesh_faces, dtype=np.int32), color=colour, opacity=opacity

@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from backend.types import DEFAULT_WORK_VOLUME, GripperState, Vec3, WorkVolume
 
-GeomType = Literal["box", "capsule", "cylinder", "sphere", "mesh"]
+GeomType = Literal["box", "capsule", "cylinder", "sphere", "ellipsoid", "plane", "mesh"]
 
 Rgba = tuple[float, float, float, float]
 """Colour as red, green, blue, alpha, each in [0, 1] (MuJoCo's ``rgba`` convention)."""
@@ -33,7 +33,8 @@ class ArmGeom:
     """One rigid piece of the arm, with MuJoCo's geom conventions but in centimetres.
 
     ``size_cm`` follows MuJoCo's ``geom_size``: box: three half-extents; sphere:
-    radius; capsule and cylinder: radius, half-length along the geom's local z.
+    radius; capsule and cylinder: radius, half-length along the geom's local z;
+    ellipsoid: three semi-axes; plane: half-extents in x and y (0 = infinite: not drawn).
     A mesh geom carries its vertices [cm, geom frame] and triangle faces (vertex
     indices); ``size_cm`` is then ignored.
     """
@@ -62,12 +63,12 @@ def arm_geoms_from_metres(
 ) -> tuple[ArmGeom, ...]:
     """Convert ``(name, type, size_m, rgba, pos_m, quat_wxyz)`` tuples (MuJoCo's native metres) to ``ArmGeom``.
 
-    Geom types other than box, capsule, cylinder, sphere (planes, ellipsoids, meshes
-    without vertices) are skipped: the view draws what it can.
+    Geom types other than box, capsule, cylinder, sphere, ellipsoid and plane (meshes
+    without vertices, height fields) are skipped: the view draws what it can.
     """
     out: list[ArmGeom] = []
     for name, kind, size_m, rgba, pos_m, quat in geoms:
-        if kind not in ("box", "capsule", "cylinder", "sphere"):
+        if kind not in ("box", "capsule", "cylinder", "sphere", "ellipsoid", "plane"):
             continue
         out.append(
             ArmGeom(

@@ -15,13 +15,12 @@ const PHASE_LABEL = {
 const STEP_ORDER = ["preparing", "trajectory", "validation", "fitting", "done"];
 const METHOD_LABEL = { gp: "Gaussian process", poly: "Polynomial" };
 const REASON_LABEL = {
-  blink: "blinks",
-  invalid: "pupil not found",
-  low_confidence: "low pupil confidence",
-  outlier: "outliers",
+  pupil_invalid: "pupil not found (blink or lost track)",
+  blink_edge: "just before or after a blink",
+  saccade: "fast eye movement",
   no_marker: "no marker position",
-  saccade: "eye movements too fast",
-  lag: "out of sync",
+  rate_limit: "skipped to keep points 0.1 s apart",
+  outlier: "outliers",
 };
 
 const select = $("#participant");
@@ -109,14 +108,11 @@ function renderProgress(p) {
   lastState = p.state;
 }
 
-// validation_index is the 0-based index of the point being held during validation.
+// validation_index counts the points: during validation it is the 1-based number of the point
+// being held; before validation 0; after it, the total.
 export function validationText(p) {
   if (!p.validation_total) return "–";
-  let k = 0;
-  if (p.state === "validation") k = Math.min(p.validation_index + 1, p.validation_total);
-  else if (p.state === "fitting" || p.state === "done") k = p.validation_total;
-  else if (p.state === "failed" || p.state === "cancelled") k = Math.min(p.validation_index, p.validation_total);
-  return `${k} of ${p.validation_total}`;
+  return `${Math.max(0, Math.min(p.validation_index ?? 0, p.validation_total))} of ${p.validation_total}`;
 }
 
 function cell(m, key) {

@@ -109,7 +109,7 @@ function render(p) {
       points.textContent = `${p.accepted_points ?? 0} points collected`;
       break;
     case "validation":
-      detail.textContent = `Point ${Math.min((p.validation_index ?? 0) + 1, p.validation_total || 1)} of ${p.validation_total || "?"}`;
+      detail.textContent = `Point ${Math.max(1, p.validation_index ?? 1)} of ${p.validation_total || "?"}`;
       points.textContent = `${p.accepted_points ?? 0} points collected`;
       break;
     case "fitting":

@@ -134,17 +134,17 @@ class FakeWorld:
             out.update(
                 state="trajectory",
                 accepted_points=int((el - prep) * 60),
-                rejected={"blink": int(el)},
+                rejected={"pupil_invalid": int(el), "saccade": 2},
                 instruction="Follow the marker with your eyes",
             )
         elif el < prep + traj + val:
-            k = int((el - prep - traj) / val * 3)
+            k = min(int((el - prep - traj) / val * 3) + 1, 3)
             out.update(
                 state="validation",
                 accepted_points=int(traj * 60),
                 validation_index=k,
                 instruction="Look at the marker and hold still",
-                rejected={"blink": int(el)},
+                rejected={"pupil_invalid": int(el), "saccade": 2},
             )
         elif el < total:
             out.update(

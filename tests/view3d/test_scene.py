@@ -175,7 +175,7 @@ def test_metre_geoms_convert_to_cm() -> None:
     geoms = arm_geoms_from_metres(
         [
             ("link", "capsule", (0.02, 0.1, 0), (1, 0, 0, 1), (0.1, 0.2, 0.3), (1, 0, 0, 0)),
-            ("floor", "plane", (1, 1, 1), (1, 1, 1, 1), (0, 0, 0), (1, 0, 0, 0)),
+            ("terrain", "hfield", (1, 1, 1), (1, 1, 1, 1), (0, 0, 0), (1, 0, 0, 0)),
         ]
     )
     assert len(geoms) == 1
@@ -202,3 +202,27 @@ def test_cursor_radius_is_clamped() -> None:
         25.0,
         25.0,
     )
+
+
+def test_geoms_that_cannot_be_drawn_are_left_out(scene: Scene3D) -> None:
+    from backend.view3d.snapshot import ArmGeom
+
+    geoms = (
+        ArmGeom("floor", "plane", (0.0, 0.0, 1.0), (1, 1, 1, 1), Vec3(0, 0, 0)),
+        ArmGeom("empty_mesh", "mesh", (), (1, 1, 1, 1), Vec3(0, 0, 0)),
+        ArmGeom("pad", "plane", (5.0, 5.0, 0.1), (1, 1, 1, 1), Vec3(0, 0, 0)),
+        ArmGeom("blob", "ellipsoid", (1.0, 2.0, 3.0), (1, 0, 0, 1), Vec3(0, 10, 10)),
+        ArmGeom(
+            "tri",
+            "mesh",
+            (),
+            (0, 1, 0, 1),
+            Vec3(0, 0, 5),
+            mesh_vertices_cm=np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float64),
+            mesh_faces=np.array([[0, 1, 2]], dtype=np.int32),
+        ),
+    )
+    scene.update(SceneSnapshot(arm_geoms=geoms))
+    scene.update(SceneSnapshot(arm_geoms=geoms))
+    assert set(scene.arm_handles) == {"pad", "blob", "tri"}
+    np.testing.assert_allclose(scene.arm_handles["blob"].scale, (0.01, 0.02, 0.03))
