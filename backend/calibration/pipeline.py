@@ -1,0 +1,145 @@
+"""From a recorded calibration run to a stored model and its report.
+
+The run records the raw streams (eye at the tracker's rate, marker at its own rate and
+lag) and the validation step's eye samples with the static targets' windows. Here the
+marker is interpolated onto the eye's timestamps (the same full-rate rows that
+``vergence calibration fit`` reads from a file, so the console and the command fit the
+same way), the model is fitted, the polynomial baseline beside it, and both are scored
+the paper's way (70/30 split) and on the off-trajectory validation points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from backend.calibration.collection import CalibrationPoints
+from backend.calibration.evaluation import evaluate_split, evaluate_validation
+from backend.calibration.model import CalibrationData, FitOptions, fit_calibration, fit_points, select_points
+from backend.calibration.trajectory import FixationWindow
+from backend.errors import CalibrationError
+from backend.types import BinocularSample, MarkerSample
+
+
+@dataclass(frozen=True, slots=True)
+class FitProgress:
+    stage: str
+    fraction: float
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationRecording:
+    eye: Sequence[BinocularSample]
+    marker: Sequence[MarkerSample]
+    validation_eye: Sequence[BinocularSample]
+    validation_windows: Sequence[FixationWindow]
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    model_bytes: bytes
+    report: dict[str, Any]
+    n_points: int
+    validation_mean_cm: float | None
+
+
+def pupil_arrays(samples: Sequence[BinocularSample]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_s (n,), left_xy_px (n, 2), right_xy_px (n, 2)); NaN where that eye was not detected."""
+    n = len(samples)
+    t = np.empty(n)
+    left = np.full((n, 2), np.nan)
+    right = np.full((n, 2), np.nan)
+    for i, s in enumerate(samples):
+        t[i] = s.t_s
+        if s.left.valid:
+            left[i] = (s.left.x_px, s.left.y_px)
+        if s.right.valid:
+            right[i] = (s.right.x_px, s.right.y_px)
+    return t, left, right
+
+
+def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSample]) -> CalibrationData:
+    """Full-rate rows: each eye sample with the marker interpolated at its time stamp.
+
+    Rows outside the marker stream's time span are dropped (no extrapolation); the lag
+    between the streams is left for ``fit_calibration`` to estimate.
+    """
+    markers = [m for m in marker if m.valid and all(math.isfinite(v) for v in m.xyz_cm)]
+    if len(markers) < 2:
+        raise CalibrationError("no marker positions were recorded: check that the marker source is connected")
+    mt = np.array([m.t_s for m in markers])
+    mx = np.array([tuple(m.xyz_cm) for m in markers])
+    t, left, right = pupil_arrays(eye)
+    keep = (t >= mt[0]) & (t <= mt[-1])
+    if keep.sum() < 2:
+        raise CalibrationError("the eye and marker recordings do not overlap in time: check both devices' clocks")
+    t, left, right = t[keep], left[keep], right[keep]
+    target = np.column_stack([np.interp(t, mt, mx[:, k]) for k in range(3)])
+    return CalibrationData(t, left, right, target)
+
+
+def fit_and_evaluate(
+    recording: CalibrationRecording,
+    method: str,
+    progress: Callable[[FitProgress], None] | None = None,
+    seed: int = 0,
+) -> FitResult:
+    def stage(name: str, lo: float, hi: float) -> Callable[[str, float], None]:
+        def report(sub: str, f: float) -> None:
+            if progress is not None:
+                progress(FitProgress(f"{name}: {sub}", lo + (hi - lo) * f))
+
+        return report
+
+    data = recording_to_data(recording.eye, recording.marker)
+    model = fit_calibration(data, method, progress=stage("fitting the calibration", 0.0, 0.5), rng=np.random.default_rng(seed))
+    lag_s = float(model.info.get("lag_s", 0.0))
+    options = FitOptions(lag_s=lag_s)
+    points, _summary = select_points(data, options)
+    report: dict[str, Any] = {"method": method, "lag_s": lag_s, "n_points": len(points)}
+    stage("scoring", 0.5, 0.6)("70/30 split", 0.0)
+    report["split"] = evaluate_split(points, method, rng=np.random.default_rng(seed)).to_dict()
+    v_t, v_left, v_right = pupil_arrays(recording.validation_eye)
+    windows = list(recording.validation_windows)
+    validation = evaluate_validation(model, v_t, v_left, v_right, windows) if windows else None
+    report["validation"] = validation.to_dict() if validation is not None else None
+    if method != "poly":
+        stage("baseline", 0.6, 0.9)("polynomial", 0.0)
+        baseline = fit_points(points, "poly")
+        report["baseline"] = {
+            "method": "poly",
+            "split": evaluate_split(points, "poly", rng=np.random.default_rng(seed)).to_dict(),
+            "validation": evaluate_validation(baseline, v_t, v_left, v_right, windows).to_dict() if windows else None,
+        }
+    else:
+        report["baseline"] = None
+    if progress is not None:
+        progress(FitProgress("saving", 1.0))
+    return FitResult(
+        model_bytes=model.to_bytes(),
+        report=_json_safe(report),
+        n_points=len(points),
+        validation_mean_cm=float(validation.euclid_mean_cm) if validation is not None else None,
+    )
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN and infinities become None (strict JSON), arrays become lists."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+__all__ = ["CalibrationPoints", "CalibrationRecording", "FitProgress", "FitResult", "fit_and_evaluate", "recording_to_data"]
