@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 
 from backend.calibration.collection import CalibrationPoints
-from backend.calibration.evaluation import evaluate_split, evaluate_validation
 from backend.calibration.model import CalibrationData, FitOptions, fit_calibration, fit_points, select_points
 from backend.calibration.trajectory import FixationWindow
 from backend.errors import CalibrationError
@@ -94,6 +93,8 @@ def fit_and_evaluate(
                 progress(FitProgress(f"{name}: {sub}", lo + (hi - lo) * f))
 
         return report
+
+    from backend.calibration.evaluation import evaluate_split, evaluate_validation
 
     data = recording_to_data(recording.eye, recording.marker)
     model = fit_calibration(data, method, progress=stage("fitting the calibration", 0.0, 0.5), rng=np.random.default_rng(seed))
