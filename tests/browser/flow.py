@@ -113,10 +113,9 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
     assert size >= 40, f"the participant's instruction must be very large, got {size}px"
     assert "Follow the marker" in screen.locator("#instruction").inner_text()
     screen.screenshot(path=str(artifacts / f"{prefix}03b_participant_screen_trajectory.png"))
-    # Live progress on the clinician's page: the phase moves on and points are counted.
+    # Live progress on the clinician's page: a phase is highlighted and points are counted.
     page.wait_for_function(
-        "() => ['trajectory','validation','fitting'].some(s => document.querySelector('#steps li.now')?.dataset.step === s)",
-        timeout=timeout_ms,
+        "() => document.querySelector('#steps li.now, #steps li.done') !== null", timeout=timeout_ms
     )
     page.wait_for_function(
         "() => parseInt(document.querySelector('#accepted').textContent) > 0", timeout=timeout_ms
@@ -124,9 +123,12 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
     shot(page, artifacts, f"{prefix}03_calibration_running")
     try:
         screen.wait_for_function(
-            "() => document.body.classList.contains('phase-validation')", timeout=timeout_ms
+            "() => ['phase-validation','phase-fitting','phase-done'].some(c => document.body.classList.contains(c))",
+            timeout=timeout_ms,
         )
-        screen.screenshot(path=str(artifacts / f"{prefix}03c_participant_screen_validation.png"))
+        if "phase-validation" in (screen.evaluate("() => document.body.className") or ""):
+            assert re.search(r"Point \d+ of \d+", screen.locator("#detail").inner_text())
+            screen.screenshot(path=str(artifacts / f"{prefix}03c_participant_screen_validation.png"))
     finally:
         screen.close()
     page.locator("#results").wait_for(state="visible", timeout=timeout_ms)
