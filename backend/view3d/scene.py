@@ -387,12 +387,12 @@ class Scene3D:
         ee = snap.ee_xyz_cm
         self.ee_marker.visible = ee is not None and not snap.arm_geoms
         # The gripper's state is labelled only when it is not simply open, to keep the view calm.
-        self.ee_label.visible = ee is not None and (snap.gripper is not GripperState.OPEN or snap.arm_moving)
+        self.ee_label.visible = ee is not None and snap.gripper is not GripperState.OPEN
         if ee is not None:
             self.ee_marker.position = _m(ee)
             self.ee_marker.color = COLOUR_GRIPPER[snap.gripper]
             self.ee_label.position = _m((ee.x + 2.0, ee.y, ee.z + 4.0))
-            self.ee_label.text = f"gripper {snap.gripper.value}" + (" · moving" if snap.arm_moving else "")
+            self.ee_label.text = f"gripper {snap.gripper.value}"
 
     def _add_geom(self, geom: ArmGeom) -> Any | None:
         """A handle for ``geom``, or None for what cannot be drawn (infinite planes, empty meshes)."""

@@ -76,8 +76,7 @@ function renderProgress(p) {
   $("#time").textContent = p.state === "idle" ? "–" : `${fmtDuration(p.elapsed_s)} / ${active ? fmtDuration(p.remaining_s) : "0:00"}`;
   $("#accepted").textContent = p.state === "idle" ? "–" : String(p.accepted_points ?? 0);
   $("#validation").textContent = validationText(p);
-  const rejected = Object.entries(p.rejected || {}).filter(([, n]) => n > 0);
-  $("#rejected").textContent = rejected.length ? rejected.map(([r, n]) => `${n} ${REASON_LABEL[r] || r.replaceAll("_", " ")}`).join(", ") : p.state === "idle" ? "–" : "none";
+  renderRejected(p);
   $("#instruction").textContent = active
     ? `Participant sees: “${p.instruction || PHASE_LABEL[p.state]}”`
     : p.state === "idle"
@@ -113,6 +112,25 @@ function renderProgress(p) {
 export function validationText(p) {
   if (!p.validation_total) return "–";
   return `${Math.max(0, Math.min(p.validation_index ?? 0, p.validation_total))} of ${p.validation_total}`;
+}
+
+// Rejected samples by reason, one per line; samples skipped only to space the points out
+// are not a quality problem and are listed last, muted.
+function renderRejected(p) {
+  const box = $("#rejected");
+  const entries = Object.entries(p.rejected || {}).filter(([, n]) => n > 0);
+  if (!entries.length) {
+    box.textContent = p.state === "idle" ? "–" : "none";
+    return;
+  }
+  entries.sort(([a, na], [b, nb]) => (a === "rate_limit") - (b === "rate_limit") || nb - na);
+  box.replaceChildren(
+    el(
+      "ul",
+      { style: "margin:0;padding:0;list-style:none" },
+      entries.map(([r, n]) => el("li", { class: r === "rate_limit" ? "muted small" : "", "data-reason": r }, `${n} ${REASON_LABEL[r] || r.replaceAll("_", " ")}`)),
+    ),
+  );
 }
 
 function cell(m, key) {

@@ -131,7 +131,14 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
             screen.screenshot(path=str(artifacts / f"{prefix}03c_participant_screen_validation.png"))
     finally:
         screen.close()
-    page.locator("#results").wait_for(state="visible", timeout=timeout_ms)
+    page.wait_for_function(
+        "() => !document.querySelector('#results').hidden || document.querySelector('#run-message .notice-error, #run-message .notice-warn')",
+        timeout=timeout_ms,
+    )
+    failure = page.locator("#run-message .notice")
+    if failure.count() and not page.locator("#results").is_visible():
+        shot(page, artifacts, f"{prefix}04_calibration_failed")
+        raise AssertionError(f"the calibration did not finish: {failure.inner_text()}")
     # Results: both tables with the GP and the polynomial baseline side by side, both plots.
     for table in ("#table-split", "#table-validation"):
         headers = page.locator(f"{table} thead th").all_text_contents()
