@@ -7,7 +7,7 @@ test points and of the validation fixations (paper 000 Fig. 4), with the 4 cm li
 
 The report layout is the one ``backend.calibration.pipeline`` stores: ``split`` and
 ``validation`` each carry ``true_cm`` and ``predicted_cm`` lists of [x, y, z] (and
-``sd_cm`` where the method has one).
+``sd_cm_points`` where the method has one).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def render_plot(report: dict[str, Any], name: PlotName) -> bytes:
 
 def _true_vs_predicted(report: dict[str, Any]) -> Any:
     split, validation = report.get("split"), report.get("validation")
-    st, sp, ss = _arrays(split, "true_cm"), _arrays(split, "predicted_cm"), _arrays(split, "sd_cm")
+    st, sp, ss = _arrays(split, "true_cm"), _arrays(split, "predicted_cm"), _arrays(split, "sd_cm_points")
     vt, vp = _arrays(validation, "true_cm"), _arrays(validation, "predicted_cm")
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.8), constrained_layout=True)
     for k, ax in enumerate(axes):
