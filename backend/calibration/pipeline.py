@@ -122,7 +122,7 @@ def fit_and_evaluate(
         model_bytes=model.to_bytes(),
         report=_json_safe(report),
         n_points=len(points),
-        validation_mean_cm=float(validation.euclid_mean_cm) if validation is not None else None,
+        validation_mean_cm=float(np.mean(validation.euclid_cm)) if validation is not None else None,
     )
 
 

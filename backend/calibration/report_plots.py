@@ -74,7 +74,7 @@ def _true_vs_predicted(report: dict[str, Any]) -> Any:
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, loc="lower center", ncol=2, bbox_to_anchor=(0.5, -0.02), frameon=False)
-        fig.get_layout_engine().set(rect=(0, 0.08, 1, 0.92))
+        fig.get_layout_engine().set(rect=(0, 0.08, 1, 0.92))  # type: ignore[union-attr, call-arg]
     return fig
 
 
@@ -93,7 +93,7 @@ def _histogram(report: dict[str, Any]) -> Any:
         err = err[np.isfinite(err)]
         if not len(err):
             continue
-        bins = np.linspace(0, max(6.0, float(np.max(err)) * 1.05), 30)
+        bins = np.linspace(0, max(6.0, float(np.max(err)) * 1.05), 30).tolist()
         ax.hist(err, bins=bins, color=colour, alpha=0.6, label=f"{label}: mean {err.mean():.2f} cm", density=True)
         drawn = True
     ax.axvline(4.0, color="#b33", lw=1, ls="--", label="4 cm")
