@@ -448,7 +448,7 @@ class Scene3D:
                 self._objects[obj.name] = entry
                 self._object_labels[obj.name] = sc.add_label(
                     f"/object_labels/{_safe(obj.name)}",
-                    obj.name,
+                    obj.name.replace("_", " "),
                     font_screen_scale=0.9,
                     anchor="bottom-center",
                 )
@@ -502,7 +502,7 @@ class Scene3D:
         self.cursor_centre.position = p
         sd_norm = Vec3(*gaze.sd_cm).norm()
         if snap.refusal_reason is not None:
-            colour, text = COLOUR_CURSOR_REFUSED, f"refused: {snap.refusal_reason}"
+            colour, text = COLOUR_CURSOR_REFUSED, f"refused: {_short(snap.refusal_reason)}"
         elif sd_norm <= snap.max_gaze_sd_cm:
             colour, text = COLOUR_CURSOR_OK, f"gaze ± {sd_norm:.1f} cm"
         else:
@@ -576,6 +576,12 @@ class Scene3D:
     @property
     def validation_handles(self) -> list[Any]:
         return list(self._validation)
+
+
+def _short(reason: str, limit: int = 48) -> str:
+    """The first clause of a refusal reason, cut to ``limit`` characters for a 3-D label."""
+    first = reason.split(";")[0].split(":")[0].strip()
+    return first if len(first) <= limit else first[: limit - 1].rstrip() + "…"
 
 
 def _safe(name: str) -> str:

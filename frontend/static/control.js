@@ -148,7 +148,10 @@ async function simAction(path, body) {
 }
 
 function renderSim(sim) {
-  const targets = [...sim.objects.map((o) => ({ name: o.name, target: o.name, label: o.name })), { name: "__nothing", target: null, label: "Nothing (look away)" }];
+  const targets = [
+    ...sim.objects.map((o) => ({ name: o.name, target: o.name, label: o.name.replaceAll("_", " ") })),
+    { name: "__nothing", target: null, label: "Nothing (look away)" },
+  ];
   const existing = simObjects.querySelectorAll("button").length;
   if (existing !== targets.length) {
     simObjects.replaceChildren(
