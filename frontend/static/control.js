@@ -49,6 +49,17 @@ window.addEventListener(
   { capture: true },
 );
 
+// Key presses inside the 3-D view (an iframe) never reach this page: say so while it has focus.
+const keyHint = $("#key-hint");
+window.addEventListener("blur", () => {
+  setTimeout(() => {
+    keyHint.hidden = !(document.activeElement && document.activeElement.tagName === "IFRAME");
+  }, 0);
+});
+window.addEventListener("focus", () => {
+  keyHint.hidden = true;
+});
+
 resetBtn.addEventListener("click", async () => {
   try {
     render(await api("/control/estop/reset", { method: "POST" }));

@@ -130,6 +130,13 @@ class FakeWorld:
         )
         if el < prep:
             out.update(state="preparing", countdown_s=prep - el, instruction="Get ready")
+        elif el >= prep and s.get("fail"):
+            s.update(
+                state="failed",
+                fraction=0.0,
+                message="the participant's pupils were not found in 80 % of the samples",
+            )
+            out = dict(s)
         elif el < prep + traj:
             out.update(
                 state="trajectory",
@@ -267,6 +274,10 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
                 "state": "preparing",
                 "calibration_id": None,
                 "message": "",
+                "fail": any(
+                    p["id"] == body.participant_id and p["code"].startswith("FAIL")
+                    for p in world.participants
+                ),
             }
             return world.progress()
 
@@ -275,6 +286,7 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
         with world.lock:
             out = world.progress()
         out.pop("t0", None)
+        out.pop("fail", None)
         return out
 
     @app.post(api + "/calibration/session/cancel")
@@ -286,6 +298,7 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
             world.session.update(state="cancelled", message="cancelled by the operator")
             out = world.progress()
         out.pop("t0", None)
+        out.pop("fail", None)
         return out
 
     def find(cid: int) -> dict[str, Any]:

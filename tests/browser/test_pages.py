@@ -87,3 +87,42 @@ def test_escape_key_triggers_the_emergency_stop(fake_console: str, page: Any) ->
     page.wait_for_function(
         "() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000
     )
+
+
+def _new_participant(page: Any, base: str, code: str) -> None:
+    page.goto(base + "/participants", wait_until="domcontentloaded")
+    page.get_by_label("Code").fill(code)
+    page.get_by_role("button", name="Create participant").click()
+    page.locator(f'#participants tr[data-participant="{code}"]').get_by_role("link", name="Calibrate").click()
+    page.wait_for_url("**/calibration?participant_id=*")
+
+
+def test_a_failed_calibration_says_what_to_do_next(fake_console: str, page: Any, artifacts: Path) -> None:
+    _new_participant(page, fake_console, "FAIL1")
+    page.get_by_role("button", name="Start calibration").click()
+    notice = page.locator("#run-message .notice-error")
+    notice.wait_for(timeout=30_000)
+    text = notice.inner_text()
+    assert "pupils were not found" in text and "Start" in text
+    assert page.get_by_role("button", name="Start calibration").is_enabled()
+    flow.shot(page, artifacts, "fake_09_calibration_failed")
+
+
+def test_cancel_then_redo_runs_a_new_calibration(fake_console: str, page: Any) -> None:
+    _new_participant(page, fake_console, "P03")
+    page.get_by_role("button", name="Start calibration").click()
+    page.get_by_role("button", name="Cancel").click()
+    page.locator("#run-message .notice-warn").wait_for(timeout=15_000)
+    page.get_by_role("button", name="Start calibration").click()
+    page.locator("#results").wait_for(state="visible", timeout=60_000)
+    first = page.locator("#results").get_attribute("data-calibration-id")
+    page.get_by_role("button", name="Redo calibration").click()
+    page.wait_for_function("() => document.querySelector('#results').hidden", timeout=15_000)
+    page.wait_for_function(
+        f"() => !document.querySelector('#results').hidden && document.querySelector('#results').dataset.calibrationId !== '{first}'",
+        timeout=60_000,
+    )
+    page.goto(fake_console + "/participants", wait_until="domcontentloaded")
+    row = page.locator('#participants tr[data-participant="P03"]')
+    row.locator(".badge-rejected").wait_for(timeout=15_000)
+    assert row.locator(".badge-pending").count() == 1
