@@ -10,6 +10,15 @@ export class ApiError extends Error {
   }
 }
 
+// Server messages are written as lower-case clauses ("no calibration is running"); show them
+// as sentences.
+export function sentence(text) {
+  const t = String(text ?? "").trim();
+  if (!t) return "";
+  const first = t.charAt(0).toUpperCase() + t.slice(1);
+  return /[.!?…]$/.test(first) ? first : `${first}.`;
+}
+
 const FIELD_NAMES = { code: "Code", notes: "Notes", participant_id: "Participant", method: "Method" };
 
 // FastAPI answers 422 with a list of {loc, msg}; our own errors with a sentence.
@@ -57,7 +66,7 @@ export async function api(path, { method = "GET", body, signal } = {}) {
     const msg =
       (data && detailText(data.detail)) ||
       `The server answered ${resp.status} ${resp.statusText || ""}. Reload the page and try again; if it persists, check the server log.`;
-    throw new ApiError(msg, resp.status);
+    throw new ApiError(sentence(msg), resp.status);
   }
   return data;
 }

@@ -1,5 +1,5 @@
 // Calibration wizard: set up, live progress, results (tables and plots), accept or redo.
-import { api, el, fmt, fmtDate, fmtDuration, fillParticipantSelect, pct, poll, showNotice, $ } from "./api.js";
+import { api, el, fmt, fmtDate, fmtDuration, fillParticipantSelect, pct, poll, sentence, showNotice, $ } from "./api.js";
 
 const ACTIVE = new Set(["preparing", "trajectory", "validation", "fitting"]);
 const PHASE_LABEL = {
@@ -86,11 +86,11 @@ function renderProgress(p) {
         : "";
 
   if (p.state === "failed") {
-    showNotice(runMessage, "error", "The calibration failed.", `${p.message || "No reason was given."} Check the participant can see the marker, then press Start to try again.`);
+    showNotice(runMessage, "error", "The calibration failed.", `${sentence(p.message) || "No reason was given."} Check the participant can see the marker, then press Start to try again.`);
   } else if (p.state === "cancelled") {
-    showNotice(runMessage, "warn", "The calibration was cancelled.", `${p.message ? p.message + ". " : ""}Press Start to run it again.`);
+    showNotice(runMessage, "warn", "The calibration was cancelled.", `${p.message ? sentence(p.message) + " " : ""}Press Start to run it again.`);
   } else if (active && p.message) {
-    showNotice(runMessage, "info", null, p.message);
+    showNotice(runMessage, "info", null, sentence(p.message));
   } else {
     showNotice(runMessage, "", null, null);
   }

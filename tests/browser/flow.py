@@ -101,7 +101,13 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
     page.bring_to_front()
     page.get_by_label("Gaussian process").check()
     page.get_by_role("button", name="Start calibration").click()
-    # The participant's screen counts down, then tells them to follow the marker, in very large text.
+    # The participant's screen counts down (when the countdown is long enough to catch) ...
+    try:
+        screen.locator("#countdown").wait_for(state="visible", timeout=3_000)
+        screen.screenshot(path=str(artifacts / f"{prefix}03a_participant_screen_countdown.png"))
+    except Exception:  # a fast simulated clock may run the countdown out before the first poll
+        pass
+    # ... then tells them to follow the marker, in very large text.
     screen.wait_for_function("() => document.body.classList.contains('phase-trajectory')", timeout=timeout_ms)
     screen.wait_for_function(
         "() => /\\d+ points collected/.test(document.querySelector('#points').textContent)",
