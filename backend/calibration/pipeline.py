@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from backend.calibration.collection import CalibrationPoints
+from backend.calibration.evaluation import evaluate_fixations, evaluate_split
 from backend.calibration.model import CalibrationData, FitOptions, fit_calibration, fit_points, select_points
 from backend.calibration.trajectory import FixationWindow
 from backend.errors import CalibrationError
@@ -101,18 +102,24 @@ def fit_and_evaluate(
     points, _summary = select_points(data, options)
     report: dict[str, Any] = {"method": method, "lag_s": lag_s, "n_points": len(points)}
     stage("scoring", 0.5, 0.6)("70/30 split", 0.0)
-    report["split"] = score_split(points, method, options, seed).to_dict()
+    report["split"] = _metrics(evaluate_split(points, method, np.random.default_rng(seed), options=options).to_dict())
     v_t, v_left, v_right = pupil_arrays(recording.validation_eye)
     windows = list(recording.validation_windows)
-    validation = score_validation(model, v_t, v_left, v_right, windows) if windows else None
-    report["validation"] = validation.to_dict() if validation is not None else None
+    validation = evaluate_fixations(model, v_t, v_left, v_right, windows) if windows else None
+    if validation is not None and validation.summary.n == 0:
+        raise CalibrationError(
+            "no validation fixation had both pupils tracked: check the eye cameras and redo the calibration"
+        )
+    report["validation"] = _metrics(validation.to_dict()) if validation is not None else None
     if method != "poly":
         stage("baseline", 0.6, 0.9)("polynomial", 0.0)
         baseline = fit_points(points, "poly")
         report["baseline"] = {
             "method": "poly",
-            "split": score_split(points, "poly", options, seed).to_dict(),
-            "validation": score_validation(baseline, v_t, v_left, v_right, windows).to_dict() if windows else None,
+            "split": _metrics(evaluate_split(points, "poly", np.random.default_rng(seed), options=options).to_dict()),
+            "validation": _metrics(evaluate_fixations(baseline, v_t, v_left, v_right, windows).to_dict())
+            if windows
+            else None,
         }
     else:
         report["baseline"] = None
@@ -122,96 +129,45 @@ def fit_and_evaluate(
         model_bytes=model.to_bytes(),
         report=_json_safe(report),
         n_points=len(points),
-        validation_mean_cm=float(np.mean(validation.euclid_cm)) if validation is not None else None,
+        validation_mean_cm=validation.euclid_mean_cm if validation is not None else None,
     )
 
 
-@dataclass(frozen=True, eq=False)
-class Scores:
-    """Errors of predicted against true positions, as paper 000 Table I reports them.
+def _metrics(scored: dict[str, Any]) -> dict[str, Any]:
+    """The console's metrics layout from an evaluation's ``to_dict`` (split or fixations).
 
-    Per axis: mean absolute error and the sd of the error; Euclidean: mean and sd; the
-    share of points with a Euclidean error above 4 cm and, of those, how many have the
-    true position outside the predicted 95 % interval on some axis (paper 000 sec. IV:
-    the outliers "coincided with uncertainty reported by the GP"). The per-point arrays
-    are kept for the plots.
+    Paper 000 Table I: per-axis mean absolute error and its sd, Euclidean mean and sd;
+    sec. IV: the share of errors above 4 cm and how many of those the 95 % interval missed.
     """
-
-    true_cm: np.ndarray  # (n, 3)
-    predicted_cm: np.ndarray  # (n, 3)
-    sd_cm: np.ndarray | None  # (n, 3)
-
-    @property
-    def error_cm(self) -> np.ndarray:
-        return self.predicted_cm - self.true_cm
-
-    @property
-    def euclid_cm(self) -> np.ndarray:
-        return np.linalg.norm(self.error_cm, axis=1)
-
-    def to_dict(self) -> dict[str, Any]:
-        err = self.error_cm
-        euclid = self.euclid_cm
-        over = euclid > OUTLIER_CM
+    errors = scored.get("error_cm")
+    if errors is not None:  # fixations: derive the outlier counts from the per-fixation errors
+        e = np.array([np.nan if v is None else v for v in errors], dtype=float)
+        e = e[np.isfinite(e)]
+        n_points = int(len(e))
+        n_over = int(np.sum(e > OUTLIER_CM))
+        share = float(n_over / n_points) if n_points else None
         outside = None
-        if self.sd_cm is not None:
-            outside = int(np.sum(over & np.any(np.abs(err) > 1.96 * self.sd_cm, axis=1)))
-        return {
-            "n_points": int(len(euclid)),
-            "mae_cm": np.mean(np.abs(err), axis=0).tolist(),
-            "sd_cm": np.std(err, axis=0).tolist(),
-            "euclid_mean_cm": float(np.mean(euclid)),
-            "euclid_sd_cm": float(np.std(euclid)),
-            "share_over_4cm": float(np.mean(over)),
-            "n_over_4cm": int(np.sum(over)),
-            "n_over_4cm_outside_95": outside,
-            "true_cm": self.true_cm.tolist(),
-            "predicted_cm": self.predicted_cm.tolist(),
-            "sd_cm_points": None if self.sd_cm is None else self.sd_cm.tolist(),
-        }
+    else:
+        n_points = int(scored["n_test"])
+        n_over = int(scored["n_over_4cm"])
+        share = scored["share_over_4cm"]
+        outside = scored["n_over_4cm_outside_95"] if scored.get("sd_cm") is not None else None
+    return {
+        "n_points": n_points,
+        "mae_cm": scored["mae_cm"],
+        "sd_cm": scored["abs_sd_cm"],
+        "euclid_mean_cm": scored["euclid_mean_cm"],
+        "euclid_sd_cm": scored["euclid_sd_cm"],
+        "share_over_4cm": share,
+        "n_over_4cm": n_over,
+        "n_over_4cm_outside_95": outside,
+        "true_cm": scored["true_cm"],
+        "predicted_cm": scored["predicted_cm"],
+        "sd_cm_points": scored["sd_cm"],
+    }
 
 
 OUTLIER_CM = 4.0
-SPLIT_TRAIN_FRACTION = 0.7  # paper 000 sec. III: "70% of the recorded data was used to train"
-
-
-def score_split(points: CalibrationPoints, method: str, options: FitOptions, seed: int) -> Scores:
-    """Paper 000's evaluation: fit on a random 70 %, score the other 30 %.
-
-    Flattering on one continuous trajectory (every test point lies between training
-    neighbours); ``score_validation`` is the honest one.
-    """
-    rng = np.random.default_rng(seed)
-    order = rng.permutation(len(points))
-    n_train = int(round(SPLIT_TRAIN_FRACTION * len(points)))
-    train, test = points.subset(np.sort(order[:n_train])), points.subset(np.sort(order[n_train:]))
-    model = fit_points(train, method, options=options, rng=rng)
-    mean, sd = model.predict(test.left_xy_px, test.right_xy_px)
-    return Scores(test.target_xyz_cm, mean, sd)
-
-
-def score_validation(
-    model: Any, t_s: np.ndarray, left_xy_px: np.ndarray, right_xy_px: np.ndarray, windows: Sequence[FixationWindow]
-) -> Scores:
-    """Per static validation point: the mean prediction over its fixation window against the target.
-
-    A window without a single sample with both pupils is left out (``n_points`` shows
-    it); with none at all the calibration cannot be judged and is an error.
-    """
-    mean, sd = model.predict(left_xy_px, right_xy_px)
-    true, pred, sds = [], [], []
-    for w in windows:
-        inside = (t_s >= w.start_s) & (t_s <= w.end_s) & np.all(np.isfinite(mean), axis=1)
-        if not inside.any():
-            continue
-        true.append(tuple(w.target_xyz_cm))
-        pred.append(np.mean(mean[inside], axis=0))
-        sds.append(np.mean(sd[inside], axis=0) if sd is not None else np.full(3, np.nan))
-    if not true:
-        raise CalibrationError(
-            "no validation fixation had both pupils tracked: check the eye cameras and redo the calibration"
-        )
-    return Scores(np.array(true), np.array(pred), np.array(sds) if sd is not None else None)
 
 
 def _json_safe(value: Any) -> Any:
