@@ -184,10 +184,10 @@ def _sorted_markers(marker_t_s: FloatArray, marker_xyz_cm: FloatArray) -> tuple[
 def interpolate_markers(
     marker_t_s: FloatArray, marker_xyz_cm: FloatArray, query_t_s: FloatArray, max_gap_s: float
 ) -> FloatArray:
-    """Marker positions (n, 3) linearly interpolated at ``query_t_s`` from sorted marker
+    """Marker positions (n, k) linearly interpolated at ``query_t_s`` from sorted marker
     samples; NaN where the bracketing samples are missing or more than ``max_gap_s`` apart."""
     q = np.asarray(query_t_s, dtype=np.float64)
-    out = np.full((q.shape[0], 3), np.nan)
+    out = np.full((q.shape[0], marker_xyz_cm.shape[1]), np.nan)
     m = marker_t_s.shape[0]
     if m == 0:
         return out
@@ -280,6 +280,48 @@ def collect_points(
     right = np.asarray(right_xy_px, dtype=np.float64)
     points = CalibrationPoints(t[keep], left[keep], right[keep], target[keep])
     return CollectionResult(points, _progress(reasons, target_points, float(t[-1]) if t.size else math.nan), reasons)
+
+
+def smooth_pupils(
+    t_s: FloatArray,
+    left_xy_px: FloatArray,
+    right_xy_px: FloatArray,
+    reasons: NDArray[np.int8],
+    half_window_s: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Pupil coordinates of the accepted samples averaged over a symmetric window of clean
+    neighbours (accepted or rate-limited samples, never across a blink or saccade).
+
+    The pupils are the regressor's *inputs*; their frame noise (0.4 px against a vergence
+    range of a few px) biases any least-squares fit towards the mean depth (regression
+    dilution, var(true) / (var(true) + var(noise))). During pursuit the pupils move
+    smoothly, so a symmetric window of +-``half_window_s`` is unbiased for locally linear
+    motion and divides the noise variance by the window's length.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    clean = (reasons == Reason.ACCEPTED) | (reasons == Reason.RATE_LIMIT)
+    acc = np.flatnonzero(reasons == Reason.ACCEPTED)
+    left = np.asarray(left_xy_px, dtype=np.float64)
+    right = np.asarray(right_xy_px, dtype=np.float64)
+    if acc.size == 0 or half_window_s <= 0:
+        return left[acc].copy(), right[acc].copy()
+    # Runs of consecutive clean samples: each accepted sample averages only within its run.
+    n = t.size
+    brk = np.flatnonzero(~clean)
+    run_start = np.zeros(n, dtype=np.intp)
+    run_end = np.full(n, n - 1, dtype=np.intp)
+    j = np.searchsorted(brk, acc)
+    run_start[acc] = np.where(j > 0, brk[np.maximum(j - 1, 0)] + 1, 0)
+    run_end[acc] = np.where(j < brk.size, brk[np.minimum(j, brk.size - 1)] - 1, n - 1)
+    lo_t = np.searchsorted(t, t[acc] - half_window_s, side="left")
+    hi_t = np.searchsorted(t, t[acc] + half_window_s, side="right") - 1
+    k = np.minimum.reduce([acc - np.maximum(lo_t, run_start[acc]), np.minimum(hi_t, run_end[acc]) - acc])
+    k = np.maximum(k, 0)
+    both = np.hstack([left, right])
+    both = np.where(np.isfinite(both), both, 0.0)
+    csum = np.vstack([np.zeros((1, 4)), np.cumsum(both, axis=0)])
+    mean = (csum[acc + k + 1] - csum[acc - k]) / (2 * k + 1)[:, None]
+    return mean[:, :2], mean[:, 2:]
 
 
 class CalibrationCollector:

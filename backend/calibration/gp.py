@@ -159,13 +159,18 @@ def log_marginal_likelihood(
         return -1e25, np.zeros_like(theta)
     alpha = sla.cho_solve((chol, True), y, check_finite=False)
     lml = -0.5 * float(y @ alpha) - float(np.sum(np.log(np.diag(chol)))) - 0.5 * n * _LOG_2PI
-    kinv = sla.cho_solve((chol, True), np.eye(n), check_finite=False)
+    # K^-1 from the Cholesky factor (LAPACK potri: a third of a general solve's flops).
+    kinv, info = sla.lapack.dpotri(chol, lower=1)
+    if info != 0:
+        return -1e25, np.zeros_like(theta)
+    kinv = np.tril(kinv) + np.tril(kinv, -1).T
     w = np.outer(alpha, alpha) - kinv
     grad = np.empty_like(theta)
     wg = w * gfac
-    for j in range(d):
-        diff = a[:, j][:, None] - a[:, j][None, :]
-        grad[j] = 0.5 * float(np.sum(wg * (diff * diff)))
+    # sum_ij Wg_ij (a_id - a_jd)^2 = 2 sum_i a_id^2 (Wg 1)_i - 2 a_d^T Wg a_d  (Wg symmetric)
+    wa = wg @ a
+    rows = wg.sum(axis=1)
+    grad[:d] = 0.5 * (2.0 * (rows @ (a * a)) - 2.0 * np.sum(a * wa, axis=0))
     grad[d] = float(np.sum(w * kf))  # 0.5 * tr(W * 2 Kf)
     grad[d + 1] = float(np.trace(w)) * noise2  # 0.5 * tr(W * 2 sigma^2 I)
     if prior is not None and prior.log_length_scale_mean is not None:
@@ -185,7 +190,7 @@ def fit_hyperparameters(
     init_length_scales: FloatArray | None = None,
     n_restarts: int = 1,
     rng: np.random.Generator | None = None,
-    max_iter: int = 200,
+    max_iter: int = 80,
 ) -> GPHyperparameters:
     """Maximise the log marginal likelihood (+ prior) over the hyperparameters by L-BFGS-B.
 

@@ -88,6 +88,7 @@ def estimate_lag(
     max_lag_s: float = 1.0,
     coarse_step_s: float = 0.02,
     fine_step_s: float = 0.001,
+    max_samples: int = 6000,
 ) -> LagEstimate:
     """The marker stream's lag [s] relative to the eye stream (see the module docstring)."""
     if not min_lag_s < max_lag_s:
@@ -109,8 +110,8 @@ def estimate_lag(
         raise CalibrationError(
             f"only {idx.size} clean eye samples overlap the marker record; need at least 50 to estimate the lag"
         )
-    if idx.size > 20000:  # plenty for a 15-parameter fit; keeps the search fast
-        idx = idx[np.linspace(0, idx.size - 1, 20000).astype(np.intp)]
+    if idx.size > max_samples:  # plenty for a 15-parameter fit; keeps the search fast
+        idx = idx[np.linspace(0, idx.size - 1, max_samples).astype(np.intp)]
     ts = t[idx]
     design = quadratic_design(left[idx], right[idx])
 
@@ -159,3 +160,35 @@ def estimate_lag(
     if not reliable:
         log.warning("lag estimate %.3f s is not reliable (R^2 %.3f, peak %.4f above median, edge %s)", lag, r2_best, spread, at_edge)
     return LagEstimate(lag, r2_best, reliable, coarse, r2c, int(ok.sum()))
+
+
+def estimate_column_lags(
+    t_s: FloatArray,
+    left_xy_px: FloatArray,
+    right_xy_px: FloatArray,
+    marker_t_s: FloatArray,
+    marker_values: FloatArray,
+    around_s: float,
+    *,
+    half_range_s: float = 0.3,
+    config: CollectionConfig | None = None,
+) -> list[LagEstimate]:
+    """One lag per column of ``marker_values`` (n, k), searched within +-``half_range_s``
+    of ``around_s``.
+
+    Used in the projective output coordinates (direction tangents u, v and inverse depth
+    q, ``backend.calibration.geometry``): version (direction) and vergence (depth) are
+    driven by different oculomotor systems with different latencies (vergence latency
+    ~160 ms, Rashbass & Westheimer 1961, against ~100 ms for pursuit with a predictive
+    component), so one lag cannot pair both with the marker.
+    """
+    values = np.asarray(marker_values, dtype=np.float64)
+    out = []
+    for j in range(values.shape[1]):
+        out.append(
+            estimate_lag(
+                t_s, left_xy_px, right_xy_px, marker_t_s, values[:, j : j + 1], config=config,
+                min_lag_s=around_s - half_range_s, max_lag_s=around_s + half_range_s, coarse_step_s=0.01,
+            )
+        )
+    return out

@@ -1,0 +1,620 @@
+"""Calibration models (pupils -> 3-D gaze point), fitting from recordings, the file format.
+
+``CalibrationModel`` is what the rest of Vergence uses: ``predict`` for arrays (files,
+evaluation), ``predict_one`` for the live path, ``to_bytes`` / ``load_model`` to store
+it. Two methods:
+
+* ``"gp"`` (``GPCalibration``): paper 000's GP regression, built for the physics
+  (``backend.calibration.geometry`` and ``features``): version/vergence inputs,
+  projective output coordinates relative to an estimated viewpoint, a parametric mean
+  fitted first with rejection by residual, then three independent GPs (paper 000 sec.
+  II-A: "we trained 3 independent regressors, one for each 3D coordinate") on the mean's
+  residual with Matérn 5/2 ARD covariance, Gaussian likelihood, exact inference and
+  hyperparameters by maximum marginal likelihood (sec. III), with length-scale bounds;
+* ``"poly"`` (``backend.calibration.baseline.PolynomialCalibration``).
+
+``fit_calibration`` takes full-rate rows (pupils NaN where not detected, targets per row)
+and chooses its own points: lag estimate (``sync``), collection rules (``collection``),
+then ``fit_points``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.calibration import storage
+from backend.calibration.baseline import PolynomialCalibration
+from backend.calibration.collection import (
+    CalibrationPoints,
+    CollectionConfig,
+    adaptive_saccade_threshold_px_s,
+    collect_points,
+    pupil_speed_px_s,
+    smooth_pupils,
+)
+from backend.calibration.features import BASIS_NAMES, FeatureMap
+from backend.calibration.geometry import OutputTransform, estimate_viewpoint, weighted_lstsq
+from backend.calibration.gp import (
+    ExactGP,
+    GPHyperparameters,
+    HyperPrior,
+    LowRankPredictor,
+    StackedPredictor,
+    fit_hyperparameters,
+)
+from backend.calibration.robust import inlier_mask
+from backend.calibration.sync import estimate_column_lags, estimate_lag
+from backend.errors import CalibrationError
+from backend.types import BinocularSample, GazePoint, Vec3
+
+FloatArray = NDArray[np.float64]
+ProgressCallback = Callable[[str, float], None]
+
+log = logging.getLogger(__name__)
+
+METHODS = ("gp", "poly")
+GP_METHOD = "gp"
+
+# Fewer clean rows than this cannot calibrate anything (a 15-term polynomial needs 30 points
+# after the rate limit; the lag search needs 50 clean samples).
+MIN_VALID_ROWS = 50
+MIN_POINTS = {"gp": 50, "poly": 30}
+
+
+@runtime_checkable
+class CalibrationModel(Protocol):
+    """A fitted calibration."""
+
+    method: str
+    info: dict[str, Any]
+
+    def predict(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """Mean (n, 3) [cm] and per-axis sd (n, 3) [cm] or None; NaN rows where a pupil is missing."""
+        ...
+
+    def predict_one(self, sample: BinocularSample) -> GazePoint | None:
+        """The gaze point of one sample; None unless both pupils are valid."""
+        ...
+
+    def to_bytes(self) -> bytes: ...
+
+
+@dataclass(frozen=True, slots=True)
+class FitOptions:
+    """Choices of ``fit_calibration`` / ``fit_points``; the defaults are what measured best
+    off the trajectory (see the benchmark and the module docstrings)."""
+
+    mean_basis: str = "per_eye"
+    # Basis of the model whose fit locates the viewpoint: the linear model cannot absorb a
+    # wrong viewpoint's distortion, so it pins the viewpoint down (a flexible basis
+    # leaves it nearly free: estimates wandered by tens of cm in the simulations).
+    viewpoint_basis: str = "linear"
+    output: str = "auto"  # "auto" (projective when identifiable), "projective", "raw"
+    gp_residual: bool = True
+    nu: float = 2.5
+    # Lower bound on every length scale, in standardised input units (1 = the feature's sd
+    # over the calibration): stops the GP from interpolating only along the path.
+    min_length_scale: float = 0.5
+    max_length_scale: float = 100.0
+    # Hyperparameters are fitted on at most this many points (random subset), the posterior
+    # uses all points: the marginal likelihood's O(n^3) gradient is the fit's cost.
+    n_hyper_points: int = 300
+    max_points: int = 2000
+    outlier_k: float = 3.0
+    reject_outliers: bool = True
+    low_rank_max: int = 256
+    low_rank_tol: float = 1e-3
+    # Lag: None estimates it from the data (``sync.estimate_lag``); a number fixes it [s].
+    lag_s: float | None = None
+    # None: the saccade threshold comes from the data (``adaptive_saccade_threshold_px_s``).
+    collection: CollectionConfig | None = None
+    # Input denoising of the chosen points (``collection.smooth_pupils``) [s]; 0: off.
+    smooth_half_window_s: float = 0.05
+    # Pair the projective coordinates with one lag each (``sync.estimate_column_lags``).
+    per_coordinate_lag: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mean_basis not in BASIS_NAMES:
+            raise CalibrationError(f"mean_basis must be one of {BASIS_NAMES}, got {self.mean_basis!r}")
+        if self.output not in ("auto", "projective", "raw"):
+            raise CalibrationError(f"output must be auto, projective or raw, got {self.output!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationData:
+    """Full-rate rows: pupil centres [px] (NaN where not detected) and the target [cm] per row."""
+
+    t_s: FloatArray  # (n,)
+    left_xy_px: FloatArray  # (n, 2)
+    right_xy_px: FloatArray  # (n, 2)
+    target_xyz_cm: FloatArray  # (n, 3)
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.t_s).shape[0]
+        shapes = {
+            "t_s": (np.asarray(self.t_s).shape, (n,)),
+            "left_xy_px": (np.asarray(self.left_xy_px).shape, (n, 2)),
+            "right_xy_px": (np.asarray(self.right_xy_px).shape, (n, 2)),
+            "target_xyz_cm": (np.asarray(self.target_xyz_cm).shape, (n, 3)),
+        }
+        for name, (got, want) in shapes.items():
+            if got != want:
+                raise CalibrationError(f"{name} has shape {got}, expected {want}")
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.t_s).shape[0])
+
+
+def _report(progress: ProgressCallback | None, stage: str, fraction: float) -> None:
+    if progress is not None:
+        progress(stage, float(min(max(fraction, 0.0), 1.0)))
+
+
+def _valid_rows(left: FloatArray, right: FloatArray) -> NDArray[np.bool_]:
+    return np.all(np.isfinite(left), axis=1) & np.all(np.isfinite(right), axis=1)  # type: ignore[no-any-return]
+
+
+# -- the GP model -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _GPParts:
+    features: FeatureMap
+    basis: str
+    transform: OutputTransform
+    coef: FloatArray  # (p, 3) parametric mean in model coordinates
+    z_train: FloatArray  # (n, 4)
+    residual: FloatArray  # (n, 3) model-coordinate residual of the mean (the GP targets)
+    hps: tuple[GPHyperparameters, ...] | None  # None: no GP, the mean only
+    resid_sd: FloatArray  # (3,) model-coordinate rms residual, the sd when there is no GP
+
+
+class GPCalibration:
+    """Paper 000's GP calibration built for the physics (see the module docstring)."""
+
+    method = GP_METHOD
+
+    def __init__(self, parts: _GPParts, info: dict[str, Any], *, low_rank_max: int = 256, low_rank_tol: float = 1e-3) -> None:
+        self._p = parts
+        self.info = info
+        self._low_rank_max = low_rank_max
+        self._low_rank_tol = low_rank_tol
+        self.gps: tuple[ExactGP, ...] = ()
+        self.low_rank: tuple[LowRankPredictor, ...] = ()
+        self._stacked: StackedPredictor | None = None
+        if parts.hps is not None:
+            self.gps = tuple(ExactGP(parts.z_train, parts.residual[:, j], parts.hps[j]) for j in range(3))
+            self.low_rank = tuple(LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol) for g in self.gps)
+            self._stacked = StackedPredictor(list(self.low_rank))
+        # The live path's constants, flattened for a few small NumPy calls per sample.
+        f = parts.features
+        self._vv_mean = f.vv.mean.copy()
+        self._vv_inv = 1.0 / f.vv.scale
+        self._l_mean, self._l_inv = f.left.mean.copy(), 1.0 / f.left.scale
+        self._r_mean, self._r_inv = f.right.mean.copy(), 1.0 / f.right.scale
+        self._coef_t = np.ascontiguousarray(parts.coef.T)
+
+    # -- read-only views -------------------------------------------------------------------
+    @property
+    def transform(self) -> OutputTransform:
+        return self._p.transform
+
+    @property
+    def features(self) -> FeatureMap:
+        return self._p.features
+
+    @property
+    def hyperparameters(self) -> tuple[GPHyperparameters, ...] | None:
+        return self._p.hps
+
+    def z(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> FloatArray:
+        """The GP's standardised version/vergence inputs for these pupils."""
+        return self._p.features.z(left_xy_px, right_xy_px)
+
+    def mean_function(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> FloatArray:
+        """The parametric mean in model coordinates (n, 3)."""
+        return self._p.features.design(self._p.basis, left_xy_px, right_xy_px) @ self._p.coef  # type: ignore[no-any-return]
+
+    # -- prediction ------------------------------------------------------------------------
+    def predict(
+        self, left_xy_px: FloatArray, right_xy_px: FloatArray, *, exact: bool = True
+    ) -> tuple[FloatArray, FloatArray]:
+        """Mean and sd (n, 3) [cm]; NaN rows where a pupil is missing. ``exact`` uses the
+        exact posterior (O(n) per sample for the mean, O(n^2) for the variance), else the
+        low-rank one that ``predict_one`` uses."""
+        left = np.atleast_2d(np.asarray(left_xy_px, dtype=np.float64))
+        right = np.atleast_2d(np.asarray(right_xy_px, dtype=np.float64))
+        n = left.shape[0]
+        mean = np.full((n, 3), np.nan)
+        sd = np.full((n, 3), np.nan)
+        ok = _valid_rows(left, right)
+        if not ok.any():
+            return mean, sd
+        lo, ro = left[ok], right[ok]
+        z = self._p.features.z(lo, ro)
+        t = self._p.features.design(self._p.basis, lo, ro, z) @ self._p.coef
+        sd_t = np.broadcast_to(self._p.resid_sd, t.shape).copy()
+        if self.gps:
+            for j in range(3):
+                if exact:
+                    m, s = self.gps[j].predict(z)
+                else:
+                    m, s = self.low_rank[j].predict(z)
+                t[:, j] += m
+                sd_t[:, j] = s
+        mean[ok] = self._p.transform.inverse(t)
+        sd[ok] = self._p.transform.inverse_sd(t, sd_t)
+        return mean, sd
+
+    def predict_one(self, sample: BinocularSample) -> GazePoint | None:
+        """Live path: the low-rank posterior, tens of microseconds per sample."""
+        if not sample.both_valid:
+            return None
+        lx, ly, rx, ry = sample.left.x_px, sample.left.y_px, sample.right.x_px, sample.right.y_px
+        if not (math.isfinite(lx) and math.isfinite(ly) and math.isfinite(rx) and math.isfinite(ry)):
+            return None
+        left = np.array((lx, ly))
+        right = np.array((rx, ry))
+        z = (np.concatenate(((left + right) * 0.5, left - right)) - self._vv_mean) * self._vv_inv
+        basis = self._p.basis
+        if basis == "linear":
+            row = np.concatenate(((1.0,), z))
+        elif basis == "per_eye":
+            a = (left - self._l_mean) * self._l_inv
+            b = (right - self._r_mean) * self._r_inv
+            row = np.concatenate(((1.0,), z, (a[0] * a[0], a[0] * a[1], a[1] * a[1], b[0] * b[0], b[0] * b[1], b[1] * b[1])))
+        else:
+            iu = np.triu_indices(4)
+            row = np.concatenate(((1.0,), z, np.outer(z, z)[iu]))
+        t = self._coef_t @ row
+        if self._stacked is not None:
+            m, sd_t = self._stacked.predict_one(z)
+            t = t + m
+        else:
+            sd_t = self._p.resid_sd
+        tr = self._p.transform
+        if tr.kind == "raw":
+            xyz = t
+            sd = sd_t
+        else:
+            d = 1.0 / t[2]
+            b1, b2, ax = tr.axes
+            ray = ax + t[0] * b1 + t[1] * b2
+            xyz = tr.eye_cm + d * ray
+            # Delta method, as OutputTransform.inverse_sd.
+            var = (d * sd_t[0] * b1) ** 2 + (d * sd_t[1] * b2) ** 2 + (d * d * sd_t[2] * ray) ** 2
+            sd = np.sqrt(var)
+        return GazePoint(
+            sample.t_s,
+            Vec3(float(xyz[0]), float(xyz[1]), float(xyz[2])),
+            Vec3(float(sd[0]), float(sd[1]), float(sd[2])),
+        )
+
+    # -- storage ---------------------------------------------------------------------------
+    def to_bytes(self) -> bytes:
+        p = self._p
+        arrays: dict[str, NDArray[Any]] = {
+            **p.features.to_arrays(),
+            "coef": p.coef,
+            "z_train": p.z_train,
+            "residual": p.residual,
+            "resid_sd": p.resid_sd,
+            "eye_cm": p.transform.eye_cm,
+            "axes": p.transform.axes,
+        }
+        meta = {
+            "method": GP_METHOD,
+            "basis": p.basis,
+            "transform": p.transform.kind,
+            "hyperparameters": [h.to_dict() for h in p.hps] if p.hps is not None else None,
+            "low_rank": {"max_rank": self._low_rank_max, "tol": self._low_rank_tol},
+            "info": self.info,
+        }
+        return storage.pack(meta, arrays)
+
+    @staticmethod
+    def from_bytes(data: bytes) -> GPCalibration:
+        meta, arrays = storage.unpack(data, (GP_METHOD,))
+        return GPCalibration._from_unpacked(meta, arrays)
+
+    @staticmethod
+    def _from_unpacked(meta: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> GPCalibration:
+        try:
+            basis = str(meta["basis"])
+            kind = str(meta["transform"])
+            features = FeatureMap.from_arrays(
+                {
+                    k: storage.require(arrays, k, (4,) if k.startswith("vv") else (2,))
+                    for k in ("vv_mean", "vv_scale", "left_mean", "left_scale", "right_mean", "right_scale")
+                }
+            )
+            if basis not in BASIS_NAMES or kind not in ("raw", "projective"):
+                raise CalibrationError(f"unknown basis {basis!r} or transform {kind!r} in the calibration file")
+            coef = storage.require(arrays, "coef", (None, 3))
+            z_train = storage.require(arrays, "z_train", (None, 4))
+            residual = storage.require(arrays, "residual", (z_train.shape[0], 3))
+            resid_sd = storage.require(arrays, "resid_sd", (3,))
+            transform = OutputTransform(kind, storage.require(arrays, "eye_cm", (3,)), storage.require(arrays, "axes", (3, 3)))
+            hp_meta = meta.get("hyperparameters")
+            hps = None if hp_meta is None else tuple(GPHyperparameters.from_dict(h) for h in hp_meta)
+            if hps is not None and (len(hps) != 3 or any(h.length_scales.shape != (4,) for h in hps)):
+                raise CalibrationError("the calibration file's GP hyperparameters have the wrong shape")
+            lr = meta.get("low_rank", {})
+            info = meta.get("info", {})
+            parts = _GPParts(features, basis, transform, coef, z_train, residual, hps, resid_sd)
+            expected_cols = features.design(basis, np.zeros((1, 2)), np.zeros((1, 2))).shape[1]
+            if coef.shape[0] != expected_cols:
+                raise CalibrationError("the calibration file's mean coefficients do not match its basis")
+            return GPCalibration(
+                parts,
+                info if isinstance(info, dict) else {},
+                low_rank_max=int(lr.get("max_rank", 256)),
+                low_rank_tol=float(lr.get("tol", 1e-3)),
+            )
+        except CalibrationError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise CalibrationError(f"the calibration file's metadata is incomplete or corrupt ({exc!r}); fit a new one") from exc
+
+
+def load_model(data: bytes) -> GPCalibration | PolynomialCalibration:
+    """A model from ``to_bytes`` output; ``CalibrationError`` on a corrupt or foreign file."""
+    meta, arrays = storage.unpack(data, METHODS)
+    if meta["method"] == GP_METHOD:
+        return GPCalibration._from_unpacked(meta, arrays)
+    return PolynomialCalibration._from_unpacked(meta, arrays)
+
+
+# -- fitting ----------------------------------------------------------------------------------
+
+
+def _column_lag_targets(
+    rows: CalibrationData, points: CalibrationPoints, transform: OutputTransform, lag_s: float
+) -> tuple[FloatArray, list[float]] | None:
+    """Model-coordinate targets of the points with one lag per coordinate (direction
+    tangents u, v: version; inverse depth q: vergence), or None when a lag is unreliable."""
+    target = np.asarray(rows.target_xyz_cm, dtype=np.float64)
+    rel = (target - transform.eye_cm) @ transform.axes.T
+    if np.any(rel[:, 2] <= 0):
+        return None
+    t_rows = transform.forward(target)
+    try:
+        ests = estimate_column_lags(rows.t_s, rows.left_xy_px, rows.right_xy_px, rows.t_s, t_rows, lag_s)
+    except CalibrationError as exc:
+        log.info("per-coordinate lags not estimated (%s)", exc)
+        return None
+    if not all(e.reliable for e in ests):
+        return None
+    lags = [float(e.lag_s) for e in ests]
+    tm, tv = np.asarray(rows.t_s, dtype=np.float64), t_rows
+    out = np.column_stack([np.interp(points.t_s + lags[j], tm, tv[:, j]) for j in range(3)])
+    return out, lags
+
+
+def _fit_gp_points(
+    points: CalibrationPoints,
+    options: FitOptions,
+    rng: np.random.Generator,
+    progress: ProgressCallback | None,
+    rows: CalibrationData | None = None,
+    lag_s: float = 0.0,
+) -> GPCalibration:
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    n_all = len(points)
+    if n_all > options.max_points:
+        idx = np.sort(rng.choice(n_all, options.max_points, replace=False))
+        points = points.subset(idx)
+    left, right, target = points.left_xy_px, points.right_xy_px, points.target_xyz_cm
+    features = FeatureMap.fit(left, right)
+    z = features.z(left, right)
+    design = features.design(options.mean_basis, left, right, z)
+    _report(progress, "cleaning", 0.0)
+    keep = inlier_mask(design, target, k=options.outlier_k) if options.reject_outliers else np.ones(len(points), dtype=bool)
+    timings["cleaning_s"] = time.perf_counter() - t0
+    _report(progress, "geometry", 0.1)
+    viewpoint = None
+    if options.output == "raw":
+        transform = OutputTransform.raw()
+    else:
+        vdesign = features.design(options.viewpoint_basis, left, right, z)
+        viewpoint = estimate_viewpoint(
+            z[keep], vdesign[keep], target[keep], rng=rng, min_gain=0.0 if options.output == "projective" else 0.05
+        )
+        transform = viewpoint.transform
+    t_model = transform.forward(target)
+    column_lags = None
+    if rows is not None and options.per_coordinate_lag and transform.kind == "projective":
+        got = _column_lag_targets(rows, points, transform, lag_s)
+        if got is not None:
+            t_model, column_lags = got
+    timings["geometry_s"] = time.perf_counter() - t0 - sum(timings.values())
+    w = transform.cm_weights(t_model)
+    if options.reject_outliers:
+        keep &= inlier_mask(design, t_model, w, k=options.outlier_k)
+    z, design, t_model, w = z[keep], design[keep], t_model[keep], w[keep]
+    coef = weighted_lstsq(design, t_model, w)
+    residual = t_model - design @ coef
+    resid_sd = np.sqrt(np.mean(residual**2, axis=0))
+    hps: tuple[GPHyperparameters, ...] | None = None
+    if options.gp_residual:
+        n = z.shape[0]
+        sub = np.sort(rng.choice(n, min(n, options.n_hyper_points), replace=False))
+        prior = HyperPrior(min_length_scale=options.min_length_scale, max_length_scale=options.max_length_scale)
+        fitted = []
+        for j in range(3):
+            _report(progress, "hyperparameters", 0.2 + 0.2 * j)
+            fitted.append(fit_hyperparameters(z[sub], residual[sub, j], nu=options.nu, prior=prior, rng=rng, n_restarts=0))
+        hps = tuple(fitted)
+    timings["hyperparameters_s"] = time.perf_counter() - t0 - sum(timings.values())
+    _report(progress, "posterior", 0.85)
+    info: dict[str, Any] = {
+        "n_points": int(n_all),
+        "n_used": int(keep.sum()),
+        "n_outliers": int((~keep).sum()),
+        "basis": options.mean_basis,
+        "transform": transform.kind,
+        "viewpoint_cm": [float(v) for v in transform.eye_cm] if transform.kind == "projective" else None,
+        "viewpoint_rms_cm": viewpoint.rms_cm if viewpoint is not None else None,
+        "raw_rms_cm": viewpoint.raw_rms_cm if viewpoint is not None else None,
+        "column_lags_s": column_lags,
+        "mean_rms_cm": float(np.sqrt(np.mean(np.sum((residual * w) ** 2, axis=1)))),
+        "hyperparameters": [h.to_dict() for h in hps] if hps is not None else None,
+    }
+    parts = _GPParts(features, options.mean_basis, transform, coef, z, residual, hps, resid_sd)
+    model = GPCalibration(parts, info, low_rank_max=options.low_rank_max, low_rank_tol=options.low_rank_tol)
+    timings["posterior_s"] = time.perf_counter() - t0 - sum(timings.values())
+    model.info["timings"] = timings
+    model.info["low_rank_sizes"] = [int(p.z.shape[0]) for p in model.low_rank]
+    _report(progress, "done", 1.0)
+    return model
+
+
+def fit_points(
+    points: CalibrationPoints,
+    method: str = "gp",
+    *,
+    options: FitOptions | None = None,
+    rng: np.random.Generator | None = None,
+    progress: ProgressCallback | None = None,
+    rows: CalibrationData | None = None,
+) -> GPCalibration | PolynomialCalibration:
+    """Fit a model to chosen calibration points (see ``fit_calibration`` for raw rows).
+
+    ``rows``: the full-rate rows the points came from (with ``options.lag_s`` the lag they
+    were paired with); the GP then pairs its projective coordinates with one lag each.
+    """
+    opts = options if options is not None else FitOptions()
+    gen = rng if rng is not None else np.random.default_rng(0)
+    if method not in METHODS:
+        raise CalibrationError(f"unknown calibration method {method!r}; use one of {', '.join(METHODS)}")
+    n = len(points)
+    if n < MIN_POINTS[method]:
+        raise CalibrationError(
+            f"only {n} calibration points; the {method} calibration needs at least {MIN_POINTS[method]}: "
+            "record a longer trajectory or check that both pupils are tracked"
+        )
+    finite = np.all(np.isfinite(points.target_xyz_cm), axis=1) & _valid_rows(points.left_xy_px, points.right_xy_px)
+    if not finite.all():
+        raise CalibrationError("calibration points must have both pupils and a finite target")
+    if method == "poly":
+        _report(progress, "fitting", 0.0)
+        model = PolynomialCalibration.fit(points, outlier_k=opts.outlier_k, reject_outliers=opts.reject_outliers)
+        _report(progress, "done", 1.0)
+        return model
+    return _fit_gp_points(points, opts, gen, progress, rows, float(opts.lag_s or 0.0))
+
+
+def select_points(
+    data: CalibrationData, options: FitOptions | None = None, progress: ProgressCallback | None = None
+) -> tuple[CalibrationPoints, dict[str, Any]]:
+    """Choose calibration points from full-rate rows: lag, collection rules. Returns the
+    points and a JSON-able summary (lag, thresholds, counts per rejection reason)."""
+    opts = options if options is not None else FitOptions()
+    t = np.asarray(data.t_s, dtype=np.float64)
+    left = np.asarray(data.left_xy_px, dtype=np.float64)
+    right = np.asarray(data.right_xy_px, dtype=np.float64)
+    target = np.asarray(data.target_xyz_cm, dtype=np.float64)
+    if not np.all(np.isfinite(t)):
+        raise CalibrationError("t_s must be finite on every row")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise CalibrationError("t_s must be strictly increasing (rows in time order, no repeated times)")
+    valid = _valid_rows(left, right)
+    if valid.sum() < MIN_VALID_ROWS:
+        raise CalibrationError(
+            f"only {int(valid.sum())} rows have both pupils; a calibration needs at least {MIN_VALID_ROWS} "
+            "(check the pupil detection and record again)"
+        )
+    _report(progress, "selecting", 0.0)
+    if opts.collection is None:
+        thr = adaptive_saccade_threshold_px_s(pupil_speed_px_s(t, left, right))
+        config = CollectionConfig(saccade_speed_px_s=thr)
+    else:
+        config = opts.collection
+    summary: dict[str, Any] = {"saccade_speed_px_s": config.saccade_speed_px_s}
+    lag = 0.0
+    if opts.lag_s is None:
+        try:
+            est = estimate_lag(t, left, right, t, target, config=config)
+            summary["lag_r2"] = est.r2
+            summary["lag_reliable"] = est.reliable
+            if est.reliable:
+                lag = est.lag_s
+        except CalibrationError as exc:
+            log.warning("lag not estimated (%s); using 0", exc)
+            summary["lag_reliable"] = False
+    else:
+        lag = float(opts.lag_s)
+    summary["lag_s"] = lag
+    _report(progress, "selecting", 0.5)
+    result = collect_points(t, left, right, t, target, config, lag)
+    if opts.smooth_half_window_s > 0:
+        sl, sr = smooth_pupils(t, left, right, result.reasons, opts.smooth_half_window_s)
+        p = result.points
+        result = replace(result, points=CalibrationPoints(p.t_s, sl, sr, p.target_xyz_cm))
+    summary["collection"] = {"n_seen": result.progress.n_seen, "n_accepted": result.progress.n_accepted, **result.progress.rejected}
+    _report(progress, "selecting", 1.0)
+    return result.points, summary
+
+
+def fit_calibration(
+    data: CalibrationData,
+    method: str = "gp",
+    progress: ProgressCallback | None = None,
+    rng: np.random.Generator | None = None,
+    options: FitOptions | None = None,
+) -> GPCalibration | PolynomialCalibration:
+    """Fit a calibration to full-rate rows (``CalibrationData``); progress as (stage, fraction).
+
+    The selection (lag and collection rules) takes the first 20 % of the progress bar,
+    the fit the rest.
+    """
+    opts = options if options is not None else FitOptions()
+    if method not in METHODS:
+        raise CalibrationError(f"unknown calibration method {method!r}; use one of {', '.join(METHODS)}")
+
+    def sub(offset: float, scale: float) -> ProgressCallback | None:
+        if progress is None:
+            return None
+        return lambda stage, f: progress(stage, offset + scale * f)
+
+    points, summary = select_points(data, opts, sub(0.0, 0.2))
+    if len(points) < MIN_POINTS[method]:
+        counts = summary["collection"]
+        raise CalibrationError(
+            f"only {len(points)} calibration points passed the collection rules (need {MIN_POINTS[method]}; "
+            f"rejected: {', '.join(f'{k} {v}' for k, v in counts.items() if k not in ('n_seen', 'n_accepted'))}); "
+            "record a longer trajectory with the pupils tracked"
+        )
+    model = fit_points(
+        points, method, options=replace(opts, lag_s=summary["lag_s"]), rng=rng, progress=sub(0.2, 0.8), rows=data
+    )
+    model.info["selection"] = summary
+    model.info["lag_s"] = summary["lag_s"]
+    return model
+
+
+def options_dict(options: FitOptions) -> dict[str, Any]:
+    d = asdict(options)
+    return {k: v for k, v in d.items() if k != "collection"}
+
+
+__all__ = [
+    "CalibrationData",
+    "CalibrationModel",
+    "FitOptions",
+    "GPCalibration",
+    "PolynomialCalibration",
+    "fit_calibration",
+    "fit_points",
+    "load_model",
+    "select_points",
+]
