@@ -92,17 +92,17 @@ class FitOptions:
     """Choices of ``fit_calibration`` / ``fit_points``; the defaults are what measured best
     off the trajectory (see the benchmark and the module docstrings)."""
 
-    mean_basis: str = "per_eye"
+    mean_basis: str = "quadratic"
     # Basis of the model whose fit locates the viewpoint: the linear model cannot absorb a
     # wrong viewpoint's distortion, so it pins the viewpoint down (a flexible basis
     # leaves it nearly free: estimates wandered by tens of cm in the simulations).
-    viewpoint_basis: str = "linear"
+    viewpoint_basis: str = "quadratic"
     output: str = "auto"  # "auto" (projective when identifiable), "projective", "raw"
     gp_residual: bool = True
     nu: float = 2.5
     # Lower bound on every length scale, in standardised input units (1 = the feature's sd
     # over the calibration): stops the GP from interpolating only along the path.
-    min_length_scale: float = 0.5
+    min_length_scale: float = 1.0
     max_length_scale: float = 100.0
     # Hyperparameters are fitted on at most this many points (random subset), the posterior
     # uses all points: the marginal likelihood's O(n^3) gradient is the fit's cost.
@@ -427,7 +427,7 @@ def _fit_gp_points(
     else:
         vdesign = features.design(options.viewpoint_basis, left, right, z)
         viewpoint = estimate_viewpoint(
-            z[keep], vdesign[keep], target[keep], rng=rng, min_gain=0.0 if options.output == "projective" else 0.05
+            z[keep], vdesign[keep], target[keep], rng=rng, min_gain=-math.inf if options.output == "projective" else 0.01
         )
         transform = viewpoint.transform
     t_model = transform.forward(target)
