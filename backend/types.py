@@ -119,8 +119,9 @@ class WorkVolume:
 
 
 # The default work volume of paper 000 (40 cm wide in x, 20 cm deep in y, 30 cm high
-# in z), in front of the arm base, on the table top.
-DEFAULT_WORK_VOLUME = WorkVolume(min_cm=Vec3(-20.0, 20.0, 3.0), max_cm=Vec3(20.0, 40.0, 33.0))
+# in z), in front of the arm base, from 1 cm above the table top so that objects on the
+# table (centres 1.5-3 cm up) are inside it.
+DEFAULT_WORK_VOLUME = WorkVolume(min_cm=Vec3(-20.0, 20.0, 1.0), max_cm=Vec3(20.0, 40.0, 31.0))
 
 
 class GripperState(enum.Enum):

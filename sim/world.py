@@ -16,6 +16,8 @@ import threading
 from collections import deque
 from typing import Literal
 
+import mujoco
+
 from backend.clock import SimClock
 from backend.types import BinocularSample, MarkerSample, Vec3
 from sim.arm_sim import ArmSim
@@ -51,6 +53,7 @@ class SimWorld:
         self._marker_in_flight: deque[MarkerSample] = deque()
         self._marker_out: deque[MarkerSample] = deque(maxlen=100_000)
         self._attending: str | None = None
+        self._table_set = True
 
     # -- what the participant looks at ----------------------------------------------------
     @property
@@ -77,6 +80,35 @@ class SimWorld:
     def object_positions_cm(self) -> dict[str, Vec3]:
         with self.lock:
             return self.arm.object_positions_cm()
+
+    # -- the table --------------------------------------------------------------------------
+    def clear_table(self) -> None:
+        """Take the objects off the work volume (calibration sweeps all of it, as in a clinic
+        where the objects are put on the table only after calibration)."""
+        with self.lock:
+            for i, obj in enumerate(self.arm.arm.objects):
+                self._place(obj.name, Vec3(-30.0 + 12.0 * i, -25.0, obj.size_cm.z / 2.0))
+            self._table_set = False
+
+    def set_table(self) -> None:
+        """Put every object back where the scene places it, upright and at rest."""
+        with self.lock:
+            for obj in self.arm.arm.objects:
+                self._place(obj.name, obj.xyz_cm)
+            self._table_set = True
+
+    @property
+    def table_set(self) -> bool:
+        return self._table_set
+
+    def _place(self, name: str, xyz_cm: Vec3) -> None:
+        model, data = self.arm.model, self.arm.data
+        body = self.arm.arm.object_body_ids[name]
+        joint = int(model.body_jntadr[body])
+        qadr, dadr = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
+        data.qpos[qadr : qadr + 7] = (xyz_cm.x / 100.0, xyz_cm.y / 100.0, xyz_cm.z / 100.0, 1.0, 0.0, 0.0, 0.0)
+        data.qvel[dadr : dadr + 6] = 0.0
+        mujoco.mj_forward(model, data)
 
     def _gaze_target_cm(self) -> Vec3:
         if self._attending is None:

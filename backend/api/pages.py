@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from fastapi import APIRouter, Request
@@ -30,7 +31,7 @@ def viser_url(request: Request) -> str | None:
     return f"{request.url.scheme}://{request.url.hostname}:{port}/"
 
 
-def _make_page(template: str, page: str):  # type: ignore[no-untyped-def]
+def _make_page(template: str, page: str) -> Callable[..., HTMLResponse]:
     def handler(request: Request, participant_id: int | None = None) -> HTMLResponse:
         return templates.TemplateResponse(
             request,

@@ -21,15 +21,15 @@ class Topic(Generic[T]):
     def __init__(self, name: str) -> None:
         self.name = name
         self._lock = threading.Lock()
-        self._subscribers: tuple[Callable[[T], None], ...] = ()
+        self._subscribers: tuple[Callable[[T], object], ...] = ()
         self.count = 0
         self.last: T | None = None
 
-    def subscribe(self, fn: Callable[[T], None]) -> None:
+    def subscribe(self, fn: Callable[[T], object]) -> None:
         with self._lock:
             self._subscribers = (*self._subscribers, fn)
 
-    def unsubscribe(self, fn: Callable[[T], None]) -> None:
+    def unsubscribe(self, fn: Callable[[T], object]) -> None:
         with self._lock:
             self._subscribers = tuple(s for s in self._subscribers if s != fn)
 

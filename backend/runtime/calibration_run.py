@@ -21,7 +21,13 @@ import numpy as np
 
 from backend.calibration.collection import CalibrationCollector
 from backend.calibration.pipeline import CalibrationRecording, FitProgress, fit_and_evaluate
-from backend.calibration.trajectory import CalibrationTrajectory, ValidationPlan, calibration_trajectory, validation_plan, validation_points
+from backend.calibration.trajectory import (
+    CalibrationTrajectory,
+    ValidationPlan,
+    calibration_trajectory,
+    validation_plan,
+    validation_points,
+)
 from backend.config import CalibrationSettings
 from backend.devices import ArmDevice
 from backend.errors import VergenceError
@@ -174,7 +180,7 @@ class CalibrationRun:
         if not len(self._validation_points):
             return None
         end = self.trajectory.position_at(self.trajectory.duration_s)
-        return validation_plan(self._validation_points, tuple(end), hold_s=self.settings.validation_hold_s, t0_s=t0_s)
+        return validation_plan(self._validation_points, (end.x, end.y, end.z), hold_s=self.settings.validation_hold_s, t0_s=t0_s)
 
     def _enter(self, state: str, now_s: float) -> None:
         if state == "validation":
@@ -279,7 +285,7 @@ class CalibrationRun:
                 instruction=INSTRUCTIONS.get(state, ""),
                 message=message,
                 calibration_id=self._calibration_id,
-                target_xyz_cm=tuple(self._target) if self._target is not None else None,
+                target_xyz_cm=(self._target.x, self._target.y, self._target.z) if self._target is not None else None,
             )
 
     def _validation_position(self, state: str, elapsed_phase_s: float) -> tuple[int, int]:

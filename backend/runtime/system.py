@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from backend.calibration.model import load_model
 from backend.config import Settings
@@ -30,6 +31,9 @@ from backend.runtime.calibration_run import CalibrationProgress, CalibrationRun
 from backend.runtime.loops import FixedRateLoop
 from backend.study.store import Store
 from backend.types import ArmState, BinocularSample, DeviceHealth, DeviceStatus, MarkerSample, WorkVolume
+
+if TYPE_CHECKING:
+    from sim.world import SimWorld
 
 log = logging.getLogger(__name__)
 
@@ -211,6 +215,7 @@ class VergenceSystem:
             self._calibration = run
             run.attach(self.gaze_topic, self.marker_topic)
             if self.sim is not None:
+                self.sim.clear_table()
                 self.sim.attend_marker()
             return run.progress(self.clock.now())
 
@@ -252,6 +257,8 @@ class VergenceSystem:
                 min_move_cm=c.min_move_cm,
                 arrival_tolerance_cm=c.arrival_tolerance_cm,
             )
+            if self.sim is not None and not self.sim.table_set:
+                self.sim.set_table()
             self._cursor = cursor
             self._control_participant = participant_id
             self._control_calibration = record.id
@@ -293,7 +300,7 @@ class VergenceSystem:
         )
 
     # -- simulated participant ------------------------------------------------------------
-    def require_sim(self):  # type: ignore[no-untyped-def]
+    def require_sim(self) -> SimWorld:
         if self.sim is None:
             raise NotFoundError("the simulated participant exists only with the simulated backend")
         return self.sim
