@@ -1,0 +1,20 @@
+"""Run every benchmark in turn: ``python -m benchmarks`` (``make bench``)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+BENCHMARKS = ("benchmarks.bench_calibration", "benchmarks.bench_live_latency")
+
+
+def main() -> int:
+    status = 0
+    for module in BENCHMARKS:
+        print(f"\n=== {module} ===", flush=True)
+        status |= subprocess.call([sys.executable, "-m", module, *sys.argv[1:]])
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
