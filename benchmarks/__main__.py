@@ -12,7 +12,7 @@ def main() -> int:
     status = 0
     for module in BENCHMARKS:
         print(f"\n=== {module} ===", flush=True)
-        status |= subprocess.call([sys.executable, "-m", module, *sys.argv[1:]])
+        status |= subprocess.call([sys.executable, "-m", module])
     return status
 
 
