@@ -53,6 +53,7 @@ class SimWorld:
         self._marker_in_flight: deque[MarkerSample] = deque()
         self._marker_out: deque[MarkerSample] = deque(maxlen=100_000)
         self._attending: str | None = None
+        self._point: Vec3 | None = None
         self._table_set = True
 
     # -- what the participant looks at ----------------------------------------------------
@@ -60,9 +61,14 @@ class SimWorld:
     def attending(self) -> str | None:
         return self._attending
 
-    def attend(self, target: str | None) -> None:
-        """``"marker"``, an object's name, or None (look at nothing in particular)."""
+    def attend(self, target: str | Vec3 | None) -> None:
+        """``"marker"``, an object's name, a fixed point [cm], or None (look at nothing in particular)."""
         with self.lock:
+            if isinstance(target, Vec3):
+                self._attending = None
+                self._point = target
+                return
+            self._point = None
             if target is not None and target != "marker" and target not in self.arm.object_positions_cm():
                 from backend.errors import NotFoundError
 
@@ -111,6 +117,8 @@ class SimWorld:
         mujoco.mj_forward(model, data)
 
     def _gaze_target_cm(self) -> Vec3:
+        if self._point is not None:
+            return self._point
         if self._attending is None:
             return REST_GAZE_CM
         if self._attending == "marker":
