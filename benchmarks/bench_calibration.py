@@ -30,9 +30,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.calibration.collection import CalibrationPoints
-from backend.calibration.evaluation import FixationEvaluation, SplitEvaluation, evaluate_fixations, evaluate_split
-from backend.calibration.model import CalibrationData, FitOptions, GPCalibration, fit_calibration, fit_points, select_points
-from backend.calibration.trajectory import FixationWindow, calibration_trajectory, validation_plan, validation_points
+from backend.calibration.evaluation import (
+    FixationEvaluation,
+    SplitEvaluation,
+    evaluate_fixations,
+    evaluate_split,
+)
+from backend.calibration.model import (
+    CalibrationData,
+    FitOptions,
+    GPCalibration,
+    fit_calibration,
+    fit_points,
+    select_points,
+)
+from backend.calibration.trajectory import (
+    FixationWindow,
+    calibration_trajectory,
+    validation_plan,
+    validation_points,
+)
 from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, PupilObs, Vec3
 from sim.participant import NoiseParams, ParticipantParams, SimParticipant
 

@@ -59,11 +59,11 @@ class CollectionConfig:
 
     min_interval_s: float = 0.1
     blink_margin_s: float = 0.1
-    # About 60 deg/s for the GT3D's ~3 px/deg at 320 x 240: smooth pursuit at 10 cm/s is
-    # about 13 deg/s (40 px/s) and pupil noise of 0.5 px gives ~40 px/s rms speed at 120 Hz;
-    # saccades peak at hundreds of deg/s. ``adaptive_saccade_threshold_px_s`` derives it
+    # About 140 deg/s at ~1.8 px/deg (10 px/mm at the eye): smooth pursuit at 10 cm/s is
+    # about 13 deg/s (25 px/s); 0.4 px of pupil noise gives one-frame differences of
+    # ~70 px/s rms at 120 Hz; saccades peak at hundreds of deg/s. ``adaptive_saccade_threshold_px_s`` derives it
     # from a recording instead when the camera's scale is unknown.
-    saccade_speed_px_s: float = 200.0
+    saccade_speed_px_s: float = 250.0
     max_marker_gap_s: float = 0.1
 
     def __post_init__(self) -> None:
@@ -128,34 +128,31 @@ def _progress(reasons: NDArray[np.int8], target_points: int | None, last_t_s: fl
 
 
 def pupil_speed_px_s(t_s: FloatArray, left_xy_px: FloatArray, right_xy_px: FloatArray) -> FloatArray:
-    """Speed [px/s] of the faster pupil by central differences (one-sided at the ends and
-    next to lost samples); NaN where the sample or both neighbours are missing."""
+    """Speed [px/s] of the faster pupil: the larger of the backward and forward one-sample
+    differences (a one-frame jump such as a glint taken for the pupil shows at its own
+    sample, which a central difference would skip). Missing neighbours are skipped; NaN
+    where the sample itself or both its neighbours are missing."""
     t = np.asarray(t_s, dtype=np.float64)
     n = t.shape[0]
-    out = np.full(n, np.nan)
     if n < 2:
-        return out
+        return np.full(n, np.nan)
     speeds = []
+    dt = np.diff(t)
     for p in (np.asarray(left_xy_px, dtype=np.float64), np.asarray(right_xy_px, dtype=np.float64)):
         ok = np.all(np.isfinite(p), axis=1)
-        prev_i = np.arange(n) - 1
-        next_i = np.arange(n) + 1
-        prev_ok = np.zeros(n, dtype=bool)
-        next_ok = np.zeros(n, dtype=bool)
-        prev_ok[1:] = ok[:-1]
-        next_ok[:-1] = ok[1:]
-        lo = np.where(prev_ok, prev_i, np.arange(n))
-        hi = np.where(next_ok, next_i, np.arange(n))
-        lo = np.clip(lo, 0, n - 1)
-        hi = np.clip(hi, 0, n - 1)
-        dt = t[hi] - t[lo]
+        d = p[1:] - p[:-1]
         with np.errstate(invalid="ignore", divide="ignore"):
-            sp = np.linalg.norm(p[hi] - p[lo], axis=1) / dt
-        sp[~ok | (hi == lo) | ~(dt > 0)] = np.nan
+            step = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) / dt  # (n - 1,)
+        step_ok = ok[1:] & ok[:-1] & (dt > 0)
+        back = np.full(n, -np.inf)
+        fwd = np.full(n, -np.inf)
+        back[1:] = np.where(step_ok, step, -np.inf)
+        fwd[:-1] = np.where(step_ok, step, -np.inf)
+        sp = np.maximum(back, fwd)
+        sp[~ok | ~np.isfinite(sp)] = np.nan
         speeds.append(sp)
     both = np.vstack(speeds)
-    out = np.where(np.all(np.isfinite(both), axis=0), np.max(both, axis=0), np.nan)
-    return out  # type: ignore[no-any-return]
+    return np.where(np.all(np.isfinite(both), axis=0), np.max(both, axis=0), np.nan)  # type: ignore[no-any-return]
 
 
 def adaptive_saccade_threshold_px_s(
@@ -439,14 +436,19 @@ class CalibrationCollector:
         speeds = []
         for pts in (self._left, self._right):
             p = pts[i]
-            lo = i - 1 if i > 0 and math.isfinite(pts[i - 1][0]) and math.isfinite(pts[i - 1][1]) else i
-            hi = i + 1 if i + 1 < n and math.isfinite(pts[i + 1][0]) and math.isfinite(pts[i + 1][1]) else i
-            dt = self._t[hi] - self._t[lo]
-            if not math.isfinite(p[0]) or hi == lo or not dt > 0:
+            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
                 return math.nan
-            dx = pts[hi][0] - pts[lo][0]
-            dy = pts[hi][1] - pts[lo][1]
-            speeds.append(float(np.sqrt(dx * dx + dy * dy)) / dt)
+            best = -math.inf
+            for j, a, b in ((i - 1, i - 1, i), (i + 1, i, i + 1)):
+                if 0 <= j < n and math.isfinite(pts[j][0]) and math.isfinite(pts[j][1]):
+                    dt = self._t[b] - self._t[a]
+                    if dt > 0:
+                        dx = pts[b][0] - pts[a][0]
+                        dy = pts[b][1] - pts[a][1]
+                        best = max(best, float(np.sqrt(dx * dx + dy * dy)) / dt)
+            if not math.isfinite(best):
+                return math.nan
+            speeds.append(best)
         return max(speeds)
 
     def _marker_at(self, q: float) -> tuple[float, float, float] | None:

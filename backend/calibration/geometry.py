@@ -235,7 +235,7 @@ def estimate_viewpoint(
     rms = math.sqrt(best[0] / n)
     dist_cm = float(np.linalg.norm(best[1] - centroid))
     ok = rms <= (1.0 - min_gain) * raw_rms and dist_cm < 1000.0
-    log.info(
+    log.debug(
         "viewpoint %s at %.1f cm: rms %.3f cm vs raw %.3f cm -> %s",
         np.round(best[1], 1), dist_cm, rms, raw_rms, "projective" if ok else "raw",
     )

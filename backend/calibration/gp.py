@@ -22,12 +22,13 @@ caller, ``backend.calibration.model``, which fits it first and gives the GP the 
 * the predictive sd includes the noise term (as scikit-learn's with a WhiteKernel): it is
   the sd of a new *measurement*, which is what a new eye sample's target error is.
 
-``LowRankPredictor`` approximates the exact posterior with inducing points chosen by a
-pivoted Cholesky of the kernel matrix (deterministic training conditional, DTC): with
-m << n points the per-sample cost is O(m^2) instead of the exact variance's O(n^2).
-The pivoting stops when the Nystrom residual variance at every training input is below
-``tol`` times the noise variance, so the approximation error is small against the noise
-and is checked against the exact posterior in the tests.
+``LowRankPredictor`` approximates the exact posterior through m inducing points chosen
+by a pivoted Cholesky of the kernel matrix over the training inputs and points covering
+the input domain (a Nystrom projection of the cross-covariance): with m << n points the
+per-sample cost is O(m^2) instead of the exact variance's O(n^2). The pivoting stops
+when the Nystrom residual variance at every candidate is below ``tol`` times the noise
+variance; the difference from the exact posterior is checked in the tests and reported
+by the benchmark.
 """
 
 from __future__ import annotations
@@ -124,6 +125,19 @@ class HyperPrior:
     max_noise_ratio: float = 2.0
     min_amplitude_ratio: float = 1e-3  # amplitude / output sd
     max_amplitude_ratio: float = 30.0
+
+    @staticmethod
+    def for_residual(min_length_scale: float, max_length_scale: float = 100.0) -> HyperPrior:
+        """Bounds for a GP on the residual of a parametric mean: the mean carries the
+        trends, so the GP's prior sd stays within 1.5x the residual's sd and its noise at
+        least 0.2x (a GP whose amplitude dwarfs its noise models trends by delicate
+        cancellations: it extrapolates wildly off the path and no low-rank form follows it)."""
+        return HyperPrior(
+            min_length_scale=min_length_scale,
+            max_length_scale=max_length_scale,
+            min_noise_ratio=0.2,
+            max_amplitude_ratio=1.5,
+        )
 
 
 def _unpack(theta: FloatArray, d: int, nu: float) -> GPHyperparameters:
@@ -308,11 +322,17 @@ def pivoted_cholesky(k: FloatArray, max_rank: int, tol: float) -> NDArray[np.int
 
 @dataclass(frozen=True, eq=False)
 class LowRankPredictor:
-    """DTC approximation of a GP posterior on inducing points z (m, d).
+    """Low-rank form of an exact GP posterior on m inducing points z (m, d):
 
-    mean(x) = k_m(x) . w,   var(x) = s^2 + sigma_n^2 - k_m(x)^T Q k_m(x).
-    ``max_residual_var`` is the largest Nystrom residual at a training input (how much
-    prior variance the inducing points do not explain), for reporting.
+        mean(x) = k_m(x) . w,   var(x) = s^2 + sigma_n^2 - k_m(x)^T Q k_m(x),
+
+    with the Nystrom projection k(x, X) ~ k_m(x) K_mm^-1 K_mX of the cross-covariance
+    (w = K_mm^-1 K_mX alpha, Q = K_mm^-1 K_mX K^-1 K_Xm K_mm^-1): an approximation of the
+    *exact* posterior (not of a different, sparse model), exact wherever the Nystrom
+    residual vanishes. The inducing points are chosen by pivoted Cholesky over the
+    training inputs *and* ``cover`` points spread over the input domain, so the
+    projection holds off the calibration path too. ``max_residual_var`` is the largest
+    Nystrom residual over the candidates (the prior variance the inducing points miss).
     """
 
     z: FloatArray
@@ -322,28 +342,27 @@ class LowRankPredictor:
     max_residual_var: float
 
     @staticmethod
-    def from_exact(gp: ExactGP, max_rank: int = 256, tol: float = 1e-3) -> LowRankPredictor:
-        """Inducing points by pivoted Cholesky of the noise-free kernel matrix, to
-        ``tol`` * noise variance, at most ``max_rank`` of them."""
+    def from_exact(gp: ExactGP, max_rank: int = 256, tol: float = 1e-3, cover: FloatArray | None = None) -> LowRankPredictor:
+        """Inducing points by pivoted Cholesky of the noise-free kernel over the training
+        inputs and ``cover`` (to ``tol`` * noise variance, at most ``max_rank``)."""
         hp = gp.hp
-        noise2 = hp.noise_sd**2
-        kf = kernel_matrix(gp.x, gp.x, hp)
-        piv = pivoted_cholesky(kf, max_rank, tol * noise2)
-        z = gp.x[piv]
-        kmm = kf[np.ix_(piv, piv)]
-        kmn = kf[piv]
-        jitter = 1e-10 * hp.amplitude_sd**2 * len(piv)
-        lm = sla.cholesky(kmm + jitter * np.eye(len(piv)), lower=True, check_finite=False)
-        a = sla.solve_triangular(lm, kmn, lower=True, check_finite=False) / hp.noise_sd
-        b = np.eye(len(piv)) + a @ a.T
-        lb = sla.cholesky(b, lower=True, check_finite=False)
-        c = sla.solve_triangular(lb, a @ gp.y, lower=True, check_finite=False) / hp.noise_sd
-        w = sla.solve_triangular(lm, sla.solve_triangular(lb, c, lower=True, trans="T"), lower=True, trans="T")
-        c1 = sla.solve_triangular(lm, np.eye(len(piv)), lower=True, check_finite=False)
-        c2 = sla.solve_triangular(lb, c1, lower=True, check_finite=False)
-        q = c1.T @ c1 - c2.T @ c2
+        cand = gp.x if cover is None else np.vstack([gp.x, np.asarray(cover, dtype=np.float64)])
+        kc = kernel_matrix(cand, cand, hp)
+        piv = pivoted_cholesky(kc, max_rank, tol * hp.noise_sd**2)
+        z = cand[piv]
+        m = len(piv)
+        kmm = kc[np.ix_(piv, piv)] + (1e-10 * hp.amplitude_sd**2 * max(m, 1)) * np.eye(m)
+        kmx = kernel_matrix(z, gp.x, hp)
+        lm = sla.cholesky(kmm, lower=True, check_finite=False)
+        a = sla.cho_solve((lm, True), kmx, check_finite=False)  # K_mm^-1 K_mX (m, n)
+        w = a @ gp.alpha
+        kinv_at = sla.cho_solve((gp.chol, True), a.T, check_finite=False)  # (n, m)
+        q = a @ kinv_at
         q = 0.5 * (q + q.T)
-        resid = float(np.max(hp.amplitude_sd**2 - np.sum(a * a, axis=0) * noise2)) if len(piv) else hp.amplitude_sd**2
+        # Nystrom residual on the candidates: diag(K) - diag(K_cm K_mm^-1 K_mc).
+        kcm = kc[:, piv]
+        v = sla.solve_triangular(lm, kcm.T, lower=True, check_finite=False)
+        resid = float(np.max(hp.amplitude_sd**2 - np.sum(v * v, axis=0))) if m else hp.amplitude_sd**2
         return LowRankPredictor(z, w, q, hp, max(resid, 0.0))
 
     def predict(self, xs: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -354,14 +373,26 @@ class LowRankPredictor:
         return mean, np.sqrt(np.maximum(var, 0.0))
 
 
-class StackedPredictor:
-    """Several ``LowRankPredictor`` s (one per output) evaluated together for one input.
+def cover_points(x: FloatArray, n: int = 512, margin: float = 0.1, seed: int = 0) -> FloatArray:
+    """``n`` points spread uniformly over the bounding box of ``x`` widened by ``margin``
+    of its size per side (a fixed seed: a reloaded model rebuilds the same predictor)."""
+    lo = x.min(axis=0)
+    hi = x.max(axis=0)
+    pad = margin * (hi - lo)
+    u = np.random.default_rng(seed).random((n, x.shape[1]))
+    return lo - pad + u * (hi - lo + 2 * pad)  # type: ignore[no-any-return]
 
-    The inducing sets are padded to a common size (padding rows get zero weight), so one
-    sample costs a handful of small NumPy calls: this is the live path of ``predict_one``.
+
+class StackedPredictor:
+    """Several outputs' predictors evaluated together for one input (the live path).
+
+    The mean is the *exact* posterior mean k(x, X) alpha (O(n) per output: a few tens of
+    microseconds for n = 1500, so live and batch predictions agree to rounding); the
+    variance comes from the ``LowRankPredictor`` s (O(m^2)), whose inducing sets are padded
+    to a common size (padding rows get zero weight).
     """
 
-    def __init__(self, predictors: list[LowRankPredictor]) -> None:
+    def __init__(self, predictors: list[LowRankPredictor], exact: list[ExactGP] | None = None) -> None:
         if not predictors:
             raise CalibrationError("need at least one predictor")
         nu = {p.hp.nu for p in predictors}
@@ -370,7 +401,7 @@ class StackedPredictor:
         self.nu = nu.pop()
         m = max(1, max(p.z.shape[0] for p in predictors))
         k = len(predictors)
-        d = predictors[0].z.shape[1] if predictors[0].z.size else predictors[0].hp.length_scales.shape[0]
+        d = predictors[0].hp.length_scales.shape[0]
         self.z_scaled = np.zeros((k, m, d))
         self.w = np.zeros((k, m))
         self.q = np.zeros((k, m, m))
@@ -386,17 +417,44 @@ class StackedPredictor:
             self.q[i, :mi, :mi] = p.q
             self.amp2[i, 0] = p.hp.amplitude_sd**2
             self.prior_var[i] = p.hp.amplitude_sd**2 + p.hp.noise_sd**2
+        self.x_scaled: FloatArray | None = None
+        self.alpha: FloatArray | None = None
+        if exact is not None:
+            if len(exact) != k or any(e.x.shape != exact[0].x.shape for e in exact):
+                raise CalibrationError("exact GPs must match the predictors and share the training inputs")
+            self.x_scaled = np.stack([e.x / e.hp.length_scales for e in exact])  # (k, n, d)
+            self.alpha = np.stack([e.alpha for e in exact])  # (k, n)
         self._c = math.sqrt(5.0) if self.nu == 2.5 else math.sqrt(3.0)
+
+        # |x - z|^2 = |x|^2 + |z|^2 - 2 x.z per output, with z pre-scaled: one batched matvec.
+        self.z_sq = np.einsum("kmd,kmd->km", self.z_scaled, self.z_scaled)
+        self.z_scaled_t = np.ascontiguousarray(np.transpose(self.z_scaled, (0, 2, 1)))  # (k, d, m)
+
+    def _k(self, diff: FloatArray) -> FloatArray:
+        s = self._c * np.sqrt(np.einsum("kmd,kmd->km", diff, diff))
+        if self.nu == 2.5:
+            return self.amp2 * (1.0 + s + s * s * (1.0 / 3.0)) * np.exp(-s)  # type: ignore[no-any-return]
+        return self.amp2 * (1.0 + s) * np.exp(-s)  # type: ignore[no-any-return]
 
     def predict_one(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Mean (k,) and sd (k,) for one input x (d,)."""
-        diff = x * self.inv_ls - self.z_scaled  # (k, m, d)
-        s = self._c * np.sqrt(np.einsum("kmd,kmd->km", diff, diff))
-        if self.nu == 2.5:
-            kv = self.amp2 * (1.0 + s + s * s * (1.0 / 3.0)) * np.exp(-s)
+        xs = x * self.inv_ls  # (k, 1, d)
+        if self.x_scaled is not None and self.alpha is not None:
+            mean = np.einsum("kn,kn->k", self._k(xs - self.x_scaled), self.alpha)
+            kv = self._k(xs - self.z_scaled)
         else:
-            kv = self.amp2 * (1.0 + s) * np.exp(-s)
-        mean = np.einsum("km,km->k", kv, self.w)
+            d2 = np.matmul(xs, self.z_scaled_t)[:, 0, :]  # (k, m)
+            d2 *= -2.0
+            d2 += self.z_sq
+            d2 += np.einsum("kod,kod->k", xs, xs)[:, None]
+            np.maximum(d2, 0.0, out=d2)
+            s = np.sqrt(d2)
+            s *= self._c
+            if self.nu == 2.5:
+                kv = self.amp2 * (1.0 + s + s * s * (1.0 / 3.0)) * np.exp(-s)
+            else:
+                kv = self.amp2 * (1.0 + s) * np.exp(-s)
+            mean = np.einsum("km,km->k", kv, self.w)
         qk = np.matmul(self.q, kv[:, :, None])[:, :, 0]
         var = self.prior_var - np.einsum("km,km->k", kv, qk)
         return mean, np.sqrt(np.maximum(var, 0.0))

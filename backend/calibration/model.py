@@ -41,13 +41,20 @@ from backend.calibration.collection import (
     smooth_pupils,
 )
 from backend.calibration.features import BASIS_NAMES, FeatureMap
-from backend.calibration.geometry import OutputTransform, estimate_viewpoint, weighted_lstsq
+from backend.calibration.geometry import (
+    OutputTransform,
+    Standardizer,
+    estimate_viewpoint,
+    quadratic_basis,
+    weighted_lstsq,
+)
 from backend.calibration.gp import (
     ExactGP,
     GPHyperparameters,
     HyperPrior,
     LowRankPredictor,
     StackedPredictor,
+    cover_points,
     fit_hyperparameters,
 )
 from backend.calibration.robust import inlier_mask
@@ -61,6 +68,7 @@ ProgressCallback = Callable[[str, float], None]
 log = logging.getLogger(__name__)
 
 METHODS = ("gp", "poly")
+_IU4 = np.triu_indices(4)
 GP_METHOD = "gp"
 
 # Fewer clean rows than this cannot calibrate anything (a 15-term polynomial needs 30 points
@@ -102,7 +110,7 @@ class FitOptions:
     nu: float = 2.5
     # Lower bound on every length scale, in standardised input units (1 = the feature's sd
     # over the calibration): stops the GP from interpolating only along the path.
-    min_length_scale: float = 1.0
+    min_length_scale: float = 3.0
     max_length_scale: float = 100.0
     # Hyperparameters are fitted on at most this many points (random subset), the posterior
     # uses all points: the marginal likelihood's O(n^3) gradient is the fit's cost.
@@ -110,8 +118,8 @@ class FitOptions:
     max_points: int = 2000
     outlier_k: float = 3.0
     reject_outliers: bool = True
-    low_rank_max: int = 256
-    low_rank_tol: float = 1e-3
+    low_rank_max: int = 160
+    low_rank_tol: float = 3e-3
     # Lag: None estimates it from the data (``sync.estimate_lag``); a number fixes it [s].
     lag_s: float | None = None
     # None: the saccade threshold comes from the data (``adaptive_saccade_threshold_px_s``).
@@ -175,6 +183,7 @@ class _GPParts:
     residual: FloatArray  # (n, 3) model-coordinate residual of the mean (the GP targets)
     hps: tuple[GPHyperparameters, ...] | None  # None: no GP, the mean only
     resid_sd: FloatArray  # (3,) model-coordinate rms residual, the sd when there is no GP
+    cover: FloatArray | None = None  # (c, 4) inputs where the live path must match the exact one
 
 
 class GPCalibration:
@@ -192,7 +201,8 @@ class GPCalibration:
         self._stacked: StackedPredictor | None = None
         if parts.hps is not None:
             self.gps = tuple(ExactGP(parts.z_train, parts.residual[:, j], parts.hps[j]) for j in range(3))
-            self.low_rank = tuple(LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol) for g in self.gps)
+            cover = parts.cover if parts.cover is not None else cover_points(parts.z_train)
+            self.low_rank = tuple(LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol, cover) for g in self.gps)
             self._stacked = StackedPredictor(list(self.low_rank))
         # The live path's constants, flattened for a few small NumPy calls per sample.
         f = parts.features
@@ -261,22 +271,26 @@ class GPCalibration:
         lx, ly, rx, ry = sample.left.x_px, sample.left.y_px, sample.right.x_px, sample.right.y_px
         if not (math.isfinite(lx) and math.isfinite(ly) and math.isfinite(rx) and math.isfinite(ry)):
             return None
-        left = np.array((lx, ly))
-        right = np.array((rx, ry))
-        z = (np.concatenate(((left + right) * 0.5, left - right)) - self._vv_mean) * self._vv_inv
+        # Plain floats for the tiny feature vector: cheaper than a dozen NumPy calls.
+        vm, vi = self._vv_mean, self._vv_inv
+        z0 = ((lx + rx) * 0.5 - vm[0]) * vi[0]
+        z1 = ((ly + ry) * 0.5 - vm[1]) * vi[1]
+        z2 = ((lx - rx) - vm[2]) * vi[2]
+        z3 = ((ly - ry) - vm[3]) * vi[3]
         basis = self._p.basis
         if basis == "linear":
-            row = np.concatenate(((1.0,), z))
-        elif basis == "per_eye":
-            a = (left - self._l_mean) * self._l_inv
-            b = (right - self._r_mean) * self._r_inv
-            row = np.concatenate(((1.0,), z, (a[0] * a[0], a[0] * a[1], a[1] * a[1], b[0] * b[0], b[0] * b[1], b[1] * b[1])))
+            row = [1.0, z0, z1, z2, z3]
+        elif basis == "quadratic":
+            row = [1.0, z0, z1, z2, z3, z0 * z0, z0 * z1, z0 * z2, z0 * z3, z1 * z1, z1 * z2, z1 * z3, z2 * z2, z2 * z3, z3 * z3]
         else:
-            iu = np.triu_indices(4)
-            row = np.concatenate(((1.0,), z, np.outer(z, z)[iu]))
-        t = self._coef_t @ row
+            a0 = (lx - self._l_mean[0]) * self._l_inv[0]
+            a1 = (ly - self._l_mean[1]) * self._l_inv[1]
+            b0 = (rx - self._r_mean[0]) * self._r_inv[0]
+            b1 = (ry - self._r_mean[1]) * self._r_inv[1]
+            row = [1.0, z0, z1, z2, z3, a0 * a0, a0 * a1, a1 * a1, b0 * b0, b0 * b1, b1 * b1]
+        t = self._coef_t @ np.array(row)
         if self._stacked is not None:
-            m, sd_t = self._stacked.predict_one(z)
+            m, sd_t = self._stacked.predict_one(np.array((z0, z1, z2, z3)))
             t = t + m
         else:
             sd_t = self._p.resid_sd
@@ -310,6 +324,8 @@ class GPCalibration:
             "eye_cm": p.transform.eye_cm,
             "axes": p.transform.axes,
         }
+        if p.cover is not None:
+            arrays["cover"] = p.cover
         meta = {
             "method": GP_METHOD,
             "basis": p.basis,
@@ -349,7 +365,8 @@ class GPCalibration:
                 raise CalibrationError("the calibration file's GP hyperparameters have the wrong shape")
             lr = meta.get("low_rank", {})
             info = meta.get("info", {})
-            parts = _GPParts(features, basis, transform, coef, z_train, residual, hps, resid_sd)
+            cover = storage.require(arrays, "cover", (None, 4)) if "cover" in arrays else None
+            parts = _GPParts(features, basis, transform, coef, z_train, residual, hps, resid_sd, cover)
             expected_cols = features.design(basis, np.zeros((1, 2)), np.zeros((1, 2))).shape[1]
             if coef.shape[0] != expected_cols:
                 raise CalibrationError("the calibration file's mean coefficients do not match its basis")
@@ -376,6 +393,20 @@ def load_model(data: bytes) -> GPCalibration | PolynomialCalibration:
 # -- fitting ----------------------------------------------------------------------------------
 
 
+def manifold_cover(z: FloatArray, target_cm: FloatArray, per_axis: int = 6, margin: float = 0.1) -> FloatArray:
+    """GP inputs for a grid of targets over the calibration's bounding box (widened by
+    ``margin``), through a quadratic inverse map target -> z fitted on the points: the
+    inputs a participant can produce lie on a 3-D manifold of the 4-D input space, and
+    that is where the live path's low-rank posterior must follow the exact one."""
+    lo, hi = target_cm.min(axis=0), target_cm.max(axis=0)
+    pad = margin * (hi - lo)
+    axes = [np.linspace(a - p, b + p, per_axis) for a, b, p in zip(lo, hi, pad, strict=True)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    scaler = Standardizer.fit(target_cm)
+    coef, *_ = np.linalg.lstsq(quadratic_basis(scaler.apply(target_cm)), z, rcond=None)
+    return quadratic_basis(scaler.apply(grid)) @ coef  # type: ignore[no-any-return]
+
+
 def _column_lag_targets(
     rows: CalibrationData, points: CalibrationPoints, transform: OutputTransform, lag_s: float
 ) -> tuple[FloatArray, list[float]] | None:
@@ -389,7 +420,7 @@ def _column_lag_targets(
     try:
         ests = estimate_column_lags(rows.t_s, rows.left_xy_px, rows.right_xy_px, rows.t_s, t_rows, lag_s)
     except CalibrationError as exc:
-        log.info("per-coordinate lags not estimated (%s)", exc)
+        log.debug("per-coordinate lags not estimated (%s)", exc)
         return None
     if not all(e.reliable for e in ests):
         return None
@@ -430,6 +461,11 @@ def _fit_gp_points(
             z[keep], vdesign[keep], target[keep], rng=rng, min_gain=-math.inf if options.output == "projective" else 0.01
         )
         transform = viewpoint.transform
+        if transform.kind == "projective":
+            depth = (target - transform.eye_cm) @ transform.axes[2]
+            if not np.all(depth > 0.2 * np.median(depth)):
+                log.debug("some targets lie (nearly) behind the viewpoint; using the raw frame")
+                transform = OutputTransform.raw()
     t_model = transform.forward(target)
     column_lags = None
     if rows is not None and options.per_coordinate_lag and transform.kind == "projective":
@@ -448,7 +484,7 @@ def _fit_gp_points(
     if options.gp_residual:
         n = z.shape[0]
         sub = np.sort(rng.choice(n, min(n, options.n_hyper_points), replace=False))
-        prior = HyperPrior(min_length_scale=options.min_length_scale, max_length_scale=options.max_length_scale)
+        prior = HyperPrior.for_residual(options.min_length_scale, options.max_length_scale)
         fitted = []
         for j in range(3):
             _report(progress, "hyperparameters", 0.2 + 0.2 * j)
@@ -469,7 +505,8 @@ def _fit_gp_points(
         "mean_rms_cm": float(np.sqrt(np.mean(np.sum((residual * w) ** 2, axis=1)))),
         "hyperparameters": [h.to_dict() for h in hps] if hps is not None else None,
     }
-    parts = _GPParts(features, options.mean_basis, transform, coef, z, residual, hps, resid_sd)
+    cover = manifold_cover(z, target[keep])
+    parts = _GPParts(features, options.mean_basis, transform, coef, z, residual, hps, resid_sd, cover)
     model = GPCalibration(parts, info, low_rank_max=options.low_rank_max, low_rank_tol=options.low_rank_tol)
     timings["posterior_s"] = time.perf_counter() - t0 - sum(timings.values())
     model.info["timings"] = timings

@@ -122,3 +122,14 @@ def simulate(
     mx = pos(mt_true - t0_s)  # type: ignore[operator]
     mt = mt_true + marker_lag_s + rng.normal(0, marker_jitter_s, mn) if marker_jitter_s > 0 else mt_true + marker_lag_s
     return SynthRecording(t, left, right, gaze, mt, mx)
+
+
+def as_rows(rec: SynthRecording):  # type: ignore[no-untyped-def]
+    """Full-rate rows: the (lagged) marker stream interpolated at the eye times."""
+    from backend.calibration.model import CalibrationData
+
+    order = np.argsort(rec.marker_t_s)
+    mt, mx = rec.marker_t_s[order], rec.marker_xyz_cm[order]
+    keep = (rec.t_s >= mt[0]) & (rec.t_s <= mt[-1])
+    target = np.column_stack([np.interp(rec.t_s[keep], mt, mx[:, k]) for k in range(3)])
+    return CalibrationData(rec.t_s[keep], rec.left_xy_px[keep], rec.right_xy_px[keep], target)
