@@ -20,6 +20,7 @@ is given, in which case it re-executes itself without ``OPENBLAS_CORETYPE`` and
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import math
 import os
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.calibration.collection import CalibrationPoints
+from backend.calibration.collection import CalibrationPoints, CollectionConfig
 from backend.calibration.evaluation import (
     FixationEvaluation,
     SplitEvaluation,
@@ -53,7 +54,12 @@ from backend.calibration.trajectory import (
 from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, PupilObs, Vec3
 from sim.participant import NoiseParams, ParticipantParams, SimParticipant
 
-PAPER_TABLE_I = {"mae_cm": (0.6, 0.6, 0.8), "abs_sd_cm": (1.0, 1.1, 1.3), "euclid_mean_cm": 1.6, "euclid_sd_cm": 1.7}
+PAPER_TABLE_I = {
+    "mae_cm": (0.6, 0.6, 0.8),
+    "abs_sd_cm": (1.0, 1.1, 1.3),
+    "euclid_mean_cm": 1.6,
+    "euclid_sd_cm": 1.7,
+}
 
 
 @dataclass(frozen=True)
@@ -134,8 +140,9 @@ def score_session(session: Session, method: str, options: FitOptions | None = No
     t0 = time.perf_counter()
     model = fit_calibration(session.data, method, rng=np.random.default_rng(seed), options=options)
     fit_s = time.perf_counter() - t0
-    points, _ = select_points(session.data, FitOptions(lag_s=model.info["lag_s"]))
-    split = evaluate_split(points, method, np.random.default_rng(seed), options=options)
+    opts = dataclasses.replace(options or FitOptions(), lag_s=model.info["lag_s"])
+    points, _ = select_points(session.data, opts)
+    split = evaluate_split(points, method, np.random.default_rng(seed), options=opts, rows=session.data)
     val = evaluate_fixations(model, session.val_t_s, session.val_left, session.val_right, session.windows)
     return Scores(split, val, fit_s)
 
@@ -152,41 +159,48 @@ def _table(rows: list[tuple[str, tuple[float, ...], float, float]]) -> str:
 
 
 def _timing_points(session: Session) -> CalibrationPoints:
-    pts, _ = select_points(session.data)
+    """Distinct points for the timing sweep: the session collected at up to 20 points/s."""
+    cfg = CollectionConfig(min_interval_s=0.05, saccade_speed_px_s=400.0)
+    pts, _ = select_points(session.data, FitOptions(collection=cfg))
     return pts
 
 
-def bench_fit_times(points: CalibrationPoints, sizes: tuple[int, ...] = (500, 1000, 1500)) -> list[tuple[int, float]]:
+def bench_fit_times(
+    points: CalibrationPoints, sizes: tuple[int, ...] = (500, 1000, 1500)
+) -> list[tuple[int, int, float]]:
     out = []
     rng = np.random.default_rng(0)
     for n in sizes:
-        if len(points) >= n:
-            sub = points.subset(np.sort(rng.choice(len(points), n, replace=False)))
-        else:  # fewer collected points than asked: resample with a little jitter in time order
-            idx = np.sort(rng.choice(len(points), n, replace=True))
-            sub = points.subset(idx)
+        k = min(n, len(points))
+        sub = points.subset(np.sort(rng.choice(len(points), k, replace=False)))
         times = []
         for rep in range(3):
             t0 = time.perf_counter()
             fit_points(sub, "gp", rng=np.random.default_rng(rep))
             times.append(time.perf_counter() - t0)
-        out.append((n, float(np.median(times))))
+        out.append((n, k, float(np.median(times))))
     return out
 
 
-def bench_latency(model: GPCalibration, session: Session, n: int = 3000) -> dict[str, tuple[float, float]]:
+def bench_latency(
+    model: GPCalibration, session: Session, n: int = 3000
+) -> dict[str, tuple[float, float, float]]:
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
     ok = np.all(np.isfinite(session.val_left), axis=1) & np.all(np.isfinite(session.val_right), axis=1)
     idx = np.flatnonzero(ok)[:n]
     samples = [
-        BinocularSample(float(session.val_t_s[i]), PupilObs(*session.val_left[i], True), PupilObs(*session.val_right[i], True))
+        BinocularSample(
+            float(session.val_t_s[i]),
+            PupilObs(*session.val_left[i], True),
+            PupilObs(*session.val_right[i], True),
+        )
         for i in idx
     ]
-    res: dict[str, tuple[float, float]] = {}
+    res: dict[str, tuple[float, float, float]] = {}
 
-    def timed(fn, items) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    def timed(fn, items) -> tuple[float, float, float]:  # type: ignore[no-untyped-def]
         for it in items[:50]:
             fn(it)
         ts = np.empty(len(items))
@@ -198,18 +212,22 @@ def bench_latency(model: GPCalibration, session: Session, n: int = 3000) -> dict
                 ts[k] = time.perf_counter() - a
         finally:
             gc.enable()
-        return float(ts.mean() * 1e6), float(np.percentile(ts, 99) * 1e6)
+        return float(ts.mean() * 1e6), float(np.median(ts) * 1e6), float(np.percentile(ts, 99) * 1e6)
 
     res["ours predict_one (mean+sd, 3 outputs, low-rank)"] = timed(model.predict_one, samples)
     # scikit-learn on the same hyperparameters and training data (the residual GPs).
     assert model.hyperparameters is not None
     sks = []
     for j, hp in enumerate(model.hyperparameters):
-        kern = ConstantKernel(hp.amplitude_sd**2, "fixed") * Matern(hp.length_scales, "fixed", nu=hp.nu) + WhiteKernel(
-            hp.noise_sd**2, "fixed"
+        kern = ConstantKernel(hp.amplitude_sd**2, "fixed") * Matern(
+            hp.length_scales, "fixed", nu=hp.nu
+        ) + WhiteKernel(hp.noise_sd**2, "fixed")
+        sks.append(
+            GaussianProcessRegressor(kern, alpha=0.0, optimizer=None).fit(model.gps[j].x, model.gps[j].y)
         )
-        sks.append(GaussianProcessRegressor(kern, alpha=0.0, optimizer=None).fit(model.gps[j].x, model.gps[j].y))
-    zs = [model.z(session.val_left[i : i + 1], session.val_right[i : i + 1]) for i in idx[: min(len(idx), 1000)]]
+    zs = [
+        model.z(session.val_left[i : i + 1], session.val_right[i : i + 1]) for i in idx[: min(len(idx), 1000)]
+    ]
 
     def sk_one(z: np.ndarray) -> None:
         for g in sks:
@@ -225,64 +243,137 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--participants", type=int, default=7)
     ap.add_argument("--quick", action="store_true", help="3 participants, no timing sweep")
-    ap.add_argument("--unset-openblas", action="store_true", help="rerun without OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE")
+    ap.add_argument(
+        "--unset-openblas", action="store_true", help="rerun without OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE"
+    )
     args = ap.parse_args(argv)
     if args.unset_openblas and ("OPENBLAS_CORETYPE" in os.environ or "OPENBLAS_L2_SIZE" in os.environ):
         env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")}
-        os.execve(sys.executable, [sys.executable, "-m", "benchmarks.bench_calibration", *(argv if argv is not None else sys.argv[1:])], env)
-    blas = {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
-    print(f"BLAS environment: {blas}" + ("  (benchmark re-ran itself with OPENBLAS_CORETYPE/L2_SIZE unset)" if args.unset_openblas else ""))
+        os.execve(
+            sys.executable,
+            [
+                sys.executable,
+                "-m",
+                "benchmarks.bench_calibration",
+                *(argv if argv is not None else sys.argv[1:]),
+            ],
+            env,
+        )
+    blas = {
+        k: os.environ.get(k)
+        for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+    }
+    print(
+        f"BLAS environment: {blas}"
+        + ("  (benchmark re-ran itself with OPENBLAS_CORETYPE/L2_SIZE unset)" if args.unset_openblas else "")
+    )
     n_part = 3 if args.quick else args.participants
-    per: dict[str, list[Scores]] = {"gp": [], "poly": []}
-    sessions = []
-    for seed in range(n_part):
-        t0 = time.perf_counter()
-        s = simulate_session(seed)
-        sessions.append(s)
-        sim_s = time.perf_counter() - t0
-        line = [f"participant {seed}: simulated in {sim_s:.1f} s"]
-        for method in ("gp", "poly"):
-            sc = score_session(s, method, seed=seed)
-            per[method].append(sc)
-            line.append(
-                f"{method}: split {sc.split.euclid_mean_cm:.2f} cm, off-path {sc.val.euclid_mean_cm:.2f} cm (fit {sc.fit_s:.2f} s)"
-            )
-        print(" | ".join(line), flush=True)
+    variants = {
+        "gp": ("gp", FitOptions()),
+        "poly": ("poly", FitOptions()),
+        # What a common 2-D tracker does: the collected points as they are, plain least squares.
+        "poly-plain": ("poly", FitOptions(smooth_half_window_s=0.0, reject_outliers=False)),
+    }
+    default_noise = NoiseParams()
+    conditions = {
+        "default noise": default_noise,
+        "default noise, head drift off": dataclasses.replace(
+            default_noise, head_translation_sd_mm=0.0, head_rotation_sd_deg=0.0
+        ),
+    }
+    sessions: list[Session] = []
+    results: dict[str, dict[str, list[Scores]]] = {}
+    for cname, noise in conditions.items():
+        per: dict[str, list[Scores]] = {v: [] for v in variants}
+        for seed in range(n_part):
+            t0 = time.perf_counter()
+            s = simulate_session(seed, noise)
+            if cname == "default noise":
+                sessions.append(s)
+            sim_s = time.perf_counter() - t0
+            line = [f"[{cname}] participant {seed}: simulated in {sim_s:.1f} s"]
+            for vname, (method, opts) in variants.items():
+                sc = score_session(s, method, opts, seed=seed)
+                per[vname].append(sc)
+                line.append(
+                    f"{vname}: split {sc.split.euclid_mean_cm:.2f}, off-path {sc.val.euclid_mean_cm:.2f} cm (fit {sc.fit_s:.1f} s)"
+                )
+            print(" | ".join(line), flush=True)
+        results[cname] = per
 
     def agg(scores: list[Scores], which: str) -> tuple[tuple[float, ...], float, float]:
         summ = [getattr(sc, which).summary for sc in scores]
         mae = tuple(float(np.mean([s.mae_cm[k] for s in summ])) for k in range(3))
-        return mae, float(np.mean([s.euclid_mean_cm for s in summ])), float(np.mean([s.euclid_sd_cm for s in summ]))
+        return (
+            mae,
+            float(np.mean([s.euclid_mean_cm for s in summ])),
+            float(np.mean([s.euclid_sd_cm for s in summ])),
+        )
 
-    rows = [("paper 000 Table I (GP, 70/30, 7 users)", PAPER_TABLE_I["mae_cm"], PAPER_TABLE_I["euclid_mean_cm"], PAPER_TABLE_I["euclid_sd_cm"])]
-    for which, label in (("split", "70/30 split"), ("val", "off-trajectory fixations")):
-        for method in ("gp", "poly"):
-            mae, mean, sd = agg(per[method], which)
-            rows.append((f"{method:4s} {label}", mae, mean, sd))
-    print()
-    print(f"Accuracy over {n_part} simulated participants (default noise); mean over participants of per-participant statistics")
-    print(_table(rows))
-    gp_val = np.array([sc.val.euclid_mean_cm for sc in per["gp"]])
-    poly_val = np.array([sc.val.euclid_mean_cm for sc in per["poly"]])
-    print(
-        f"\noff-trajectory per-fixation Euclidean error: GP {gp_val.mean():.2f} cm, poly {poly_val.mean():.2f} cm, "
-        f"GP {100 * (1 - gp_val.mean() / poly_val.mean()):.0f} % below poly (target <= 1.0 cm and >= 30 % below)"
-    )
-    over = sum(sc.split.n_over_4cm for sc in per["gp"])
-    outside = sum(sc.split.n_over_4cm_outside_95 for sc in per["gp"])
-    n_test = sum(sc.split.n_test for sc in per["gp"])
-    print(f"GP split: {over} of {n_test} test points over 4 cm, {outside} of them outside the 95 % region; "
-          f"95 % coverage {np.mean([sc.split.coverage_95 for sc in per['gp']]):.3f}")
+    for cname, per in results.items():
+        rows = [
+            (
+                "paper 000 Table I (GP, 70/30, 7 users)",
+                PAPER_TABLE_I["mae_cm"],
+                PAPER_TABLE_I["euclid_mean_cm"],
+                PAPER_TABLE_I["euclid_sd_cm"],
+            )
+        ]
+        for which, label in (("split", "70/30 split"), ("val", "off-trajectory")):
+            for vname in variants:
+                mae, mean, sd = agg(per[vname], which)
+                rows.append((f"{vname:10s} {label}", mae, mean, sd))
+        print()
+        print(
+            f"Accuracy, {cname}, {n_part} simulated participants (mean over participants of per-participant statistics)"
+        )
+        print(_table(rows))
+        gp_val = np.array([sc.val.euclid_mean_cm for sc in per["gp"]])
+        for base in ("poly", "poly-plain"):
+            b = np.array([sc.val.euclid_mean_cm for sc in per[base]])
+            print(
+                f"off-trajectory per-fixation error: gp {gp_val.mean():.2f} cm vs {base} {b.mean():.2f} cm: "
+                f"gp {100 * (1 - gp_val.mean() / b.mean()):.0f} % lower (target: <= 1.0 cm, >= 30 % lower)"
+            )
+        over = sum(sc.split.n_over_4cm for sc in per["gp"])
+        outside = sum(sc.split.n_over_4cm_outside_95 for sc in per["gp"])
+        n_test = sum(sc.split.n_test for sc in per["gp"])
+        print(
+            f"gp split: {over} of {n_test} test points over 4 cm, {outside} of them outside the 95 % region; "
+            f"95 % coverage {np.mean([sc.split.coverage_95 for sc in per['gp']]):.3f}"
+        )
     if args.quick:
         return 0
-    print("\nGP fit time (hyperparameters on <= 400 points + exact posterior + low-rank predictor), median of 3:")
-    for n, sec in bench_fit_times(_timing_points(sessions[0])):
-        print(f"  {n:5d} points: {sec:.2f} s   (target <= 3 s for 1500)")
+    print(
+        "\nGP fit time from chosen points (viewpoint, hyperparameters on <= 300 points, exact posterior on all,"
+    )
+    print(
+        "low-rank predictor), median of 3 (fit_calibration adds ~0.5 s for the lag search and point selection):"
+    )
+    for n, k, sec in bench_fit_times(_timing_points(sessions[0])):
+        print(
+            f"  {n:5d} points{'' if k == n else f' (only {k} available)'}: {sec:.2f} s   (target <= 3 s for 1500)"
+        )
     model = fit_calibration(sessions[0].data, "gp", rng=np.random.default_rng(0))
     assert isinstance(model, GPCalibration)
-    print(f"\nPredict latency per sample (model with {model.info['n_used']} points, low-rank sizes {model.info['low_rank_sizes']}):")
-    for name, (mean_us, p99_us) in bench_latency(model, sessions[0]).items():
-        print(f"  {name:52s} mean {mean_us:8.1f} us   p99 {p99_us:8.1f} us")
+    print(
+        f"\nPredict latency per sample (model with {model.info['n_used']} points, low-rank sizes {model.info['low_rank_sizes']}):"
+    )
+    for name, (mean_us, p50_us, p99_us) in bench_latency(model, sessions[0]).items():
+        print(f"  {name:52s} mean {mean_us:7.1f} us  p50 {p50_us:7.1f} us  p99 {p99_us:7.1f} us")
+    s0 = sessions[0]
+    ok = np.all(np.isfinite(s0.val_left), axis=1) & np.all(np.isfinite(s0.val_right), axis=1)
+    em, es = model.predict(s0.val_left[ok], s0.val_right[ok])
+    lm, ls = model.predict(s0.val_left[ok], s0.val_right[ok], exact=False)
+    dm = np.linalg.norm(em - lm, axis=1)
+    ds = np.max(np.abs(es - ls), axis=1)
+    print(
+        f"  live low-rank vs exact posterior on {int(ok.sum())} validation samples: mean diff median {np.median(dm):.4f} cm, "
+        f"p99 {np.percentile(dm, 99):.4f} cm, max {dm.max():.4f} cm; sd diff p99 {np.percentile(ds, 99):.4f} cm"
+    )
+    print(
+        f"  load average while timing: {os.getloadavg()[0]:.2f} (2 cores; other work on the machine inflates the tail)"
+    )
     return 0
 
 

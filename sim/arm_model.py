@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from backend.errors import DeviceError, InputDataError
-from backend.types import Vec3
+from backend.types import DEFAULT_WORK_VOLUME, Vec3, WorkVolume
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,15 @@ GRIPPER_CENTRE_OFFSET_M = 0.093575
 # Joints that only roll the gripper about its approach axis (or the forearm about its own):
 # the IK keeps them near their nominal angle as a low-priority posture task.
 ROLL_JOINTS = ("forearm_roll", "wrist_rotate")
+
+# What each model reaches cleanly (tested corner by corner in tests/sim/test_arm_models.py):
+# the builtin model the whole default work volume; the Menagerie WidowX, whose gripper and
+# wrist meshes are bulkier, from 2 cm above the table (its fingers touch the table lower down).
+BUILTIN_REACH = DEFAULT_WORK_VOLUME
+MENAGERIE_REACH = WorkVolume(
+    min_cm=Vec3(DEFAULT_WORK_VOLUME.min_cm.x, DEFAULT_WORK_VOLUME.min_cm.y, max(2.0, DEFAULT_WORK_VOLUME.min_cm.z)),
+    max_cm=DEFAULT_WORK_VOLUME.max_cm,
+)
 
 # Contact bits shared with widowx_class.xml: 1 = environment (table, objects), 2 = arm.
 _ENV_CONTYPE = 1
@@ -139,6 +148,11 @@ class ArmModel:
     objects: tuple[TableObject, ...]
     object_body_ids: dict[str, int] = field(default_factory=dict)
     roll_joint_mask: tuple[bool, ...] = ()
+    reach_volume: WorkVolume = DEFAULT_WORK_VOLUME
+    # Gripper extent around the marker, for the IK's table clearance: how far the fingertips
+    # reach beyond the marker along the approach axis, and the fingers' half-height [m].
+    fingertip_beyond_marker_m: float = 0.0175
+    finger_half_height_m: float = 0.008
 
     @property
     def n_arm_joints(self) -> int:
@@ -362,4 +376,7 @@ def _index(model: mujoco.MjModel, source: Literal["builtin", "menagerie"], objs:
         objects=objs,
         object_body_ids=body_ids,
         roll_joint_mask=tuple(n.removeprefix(MENAGERIE_PREFIX) in ROLL_JOINTS for n in names),
+        reach_volume=BUILTIN_REACH if source == "builtin" else MENAGERIE_REACH,
+        fingertip_beyond_marker_m=0.0175 if source == "builtin" else 0.0145,
+        finger_half_height_m=0.008 if source == "builtin" else 0.012,
     )

@@ -44,15 +44,20 @@ FloatArray = npt.NDArray[np.float64]
 MAX_SPEED_CM_S = 20.0
 # The set-point travels at no more than this fraction of the commanded limit, and at least
 # SPEED_MARGIN_CM_S below it: the margin that keeps the measured marker under the limit
-# (see setpoint_speed_cm_s).
+# (see setpoint_speed_cm_s); the governor holds the set-point while the measured speed is
+# above GOVERNOR_FRACTION of the limit.
 SETPOINT_SPEED_FRACTION = 0.95
 SPEED_MARGIN_CM_S = 0.4
 GOVERNOR_FRACTION = 0.97
 DEFAULT_ACCEL_CM_S2 = 100.0
 DEFAULT_CONTROL_HZ = 250.0
-# Approach axis 60 deg below horizontal: forward and down, good for table-top grasps and
-# reachable over the whole default work volume.
+# The approach axis' preferred angle below horizontal ("forward and down"): level at the
+# work volume's floor (1 cm above the table, where a pitched-down gripper would put its
+# fingertips, 1.75 cm beyond the marker, into the table), steeper by 2 deg per cm of height,
+# at most 60 deg; lowered further where the wrist would be out of comfortable reach.
 DEFAULT_PREFERRED_PITCH_RAD = math.radians(60.0)
+PITCH_SLOPE_RAD_PER_M = math.radians(2.0) * 100.0
+LEVEL_BELOW_M = 0.01
 DEFAULT_HOME_CM = Vec3(0.0, 22.0, 20.0)
 # "Moving" while the measured marker is faster than this [cm/s].
 MOVING_SPEED_THRESHOLD_CM_S = 0.2
@@ -61,15 +66,16 @@ GRIPPER_SPEED_M_S = 0.044
 GRIPPER_STILL_M_S = 0.002
 # Joint-target rate limit [rad/s]: the servos' Velocity_Limit (30 rev/min = pi rad/s).
 MAX_JOINT_SPEED_RAD_S = math.pi
-# While the set-point moves, the IK turns the gripper towards its preferred pitch by at most
-# this angle per metre travelled [rad/m] (5.7 deg per 10 cm): pitch changes ride along the path.
-AXIS_TURN_PER_M = 1.0
-# While it holds still, the gripper settles in place, exponentially with this time constant [s]
-# and no faster than MAX_AXIS_TURN_RAD_S.
-AXIS_TURN_TIME_CONSTANT_S = 0.5
-MAX_AXIS_TURN_RAD_S = 0.2
+# The IK's approach-axis target follows the preferred one (DlsIk.pitch_for) at no more than
+# MAX_AXIS_TURN_RAD_S, converging with AXIS_TURN_TIME_CONSTANT_S near it (ArmSim._update_axis).
+MAX_AXIS_TURN_RAD_S = 0.3
+AXIS_TURN_TIME_CONSTANT_S = 0.3
+AXIS_SETTLED_RAD = 1e-4
 # Keep IK solutions this far inside the joint limits so the servos never press on them.
 JOINT_LIMIT_MARGIN_RAD = 0.01
+# Geometric margins of the pitch window (DlsIk.pitch_for).
+WRIST_MIN_RADIUS_M = 0.12
+TABLE_CLEARANCE_M = 0.002
 # The preferred pitch gives way (is lowered towards horizontal) where it would need the wrist
 # further from the shoulder than this fraction of the arm's shoulder-to-wrist reach.
 COMFORT_REACH_FRACTION = 0.85
@@ -176,6 +182,8 @@ class DlsIk:
     ) -> None:
         self.arm = arm
         self.preferred_pitch_rad = preferred_pitch_rad
+        self.pitch_slope_rad_per_m: float | None = PITCH_SLOPE_RAD_PER_M
+        self.level_below_m = LEVEL_BELOW_M
         self._lam2 = damping**2
         self._lam2_2 = secondary_damping**2
         self._w_post = posture_weight
@@ -219,26 +227,48 @@ class DlsIk:
     def pitch_for(self, target_m: FloatArray) -> float:
         """The pitch [rad below horizontal] the secondary task asks for at ``target_m``.
 
-        With the wrist at ``hand`` before the marker along the approach axis, the wrist's
-        distance from the shoulder pivot grows with the pitch; the largest pitch that keeps it
-        within the comfortable reach solves ``rho cos p - h sin p = c`` in closed form, so the
-        request varies smoothly with the target (no steps for the servos to chase).
+        A window from the geometry, each bound in closed form so the request varies smoothly
+        with the target (no steps for the servos to chase):
+
+        - preferred: ``preferred_pitch_rad``, but level at ``level_below_m`` and steeper by
+          ``pitch_slope_rad_per_m`` with height (near the table a pitched-down gripper would
+          put its fingertips into it);
+        - raised to keep the wrist ``WRIST_MIN_RADIUS_M`` from the base's axis (near the base
+          a level gripper would put the wrist into it);
+        - lowered to keep the fingertips ``TABLE_CLEARANCE_M`` above the table, and the wrist
+          within ``COMFORT_REACH_FRACTION`` of the shoulder-to-wrist reach (far and high, a
+          steep pitch would drive the arm into its stretched singularity, where the position
+          task converges slowly and the secondary task leaks into it).
         """
-        p0 = self.preferred_pitch_rad
+        p = self.preferred_pitch_rad
+        z = float(target_m[2])
+        if self.pitch_slope_rad_per_m is not None:
+            p = min(p, max(0.0, (z - self.level_below_m) * self.pitch_slope_rad_per_m))
         if self._reach is None:
-            return p0
+            return p
         shoulder, wrist_reach, hand = self._reach
         rho = math.hypot(float(target_m[0]) - shoulder[0], float(target_m[1]) - shoulder[1])
-        h = float(target_m[2]) - shoulder[2]
+        # Wrist clear of the base: rho - hand cos p >= WRIST_MIN_RADIUS_M.
+        room = (rho - WRIST_MIN_RADIUS_M) / hand
+        if room < 1.0:
+            p = max(p, math.acos(max(-1.0, room)))
+        # Fingertips above the table: tip sin p + half_height cos p <= z - clearance.
+        tip, half = self.arm.fingertip_beyond_marker_m, self.arm.finger_half_height_m
+        k = z - TABLE_CLEARANCE_M
+        r_tip = math.hypot(tip, half)
+        if k < r_tip:
+            p = min(p, max(0.0, math.asin(max(-1.0, k / r_tip)) - math.atan2(half, tip)))
+        # Wrist within comfortable reach: |(rho - hand cos p, h + hand sin p)| <= limit.
+        h = z - shoulder[2]
         limit = COMFORT_REACH_FRACTION * wrist_reach
         big_r = math.hypot(rho, h)
         phi = math.atan2(h, rho)
         c = (rho * rho + h * h + hand * hand - limit * limit) / (2.0 * hand)
         if big_r < 1e-9 or c <= -big_r:
-            return p0  # every pitch keeps the wrist within reach
+            return p  # every pitch keeps the wrist within reach
         if c >= big_r:
-            return -phi  # out of comfortable reach at any pitch: point along the line from the shoulder
-        return min(p0, -phi + math.acos(c / big_r))
+            return min(p, -phi)  # beyond comfortable reach at any pitch: the least stretched
+        return min(p, -phi + math.acos(c / big_r))
 
     def _measure_reach(self) -> tuple[FloatArray, float, float] | None:
         """Shoulder pivot [m], shoulder-to-wrist reach [m] and wrist-to-marker length [m] at qpos0."""
@@ -273,26 +303,18 @@ class DlsIk:
         self,
         target_m: FloatArray,
         q_seed_rad: FloatArray,
+        axis: FloatArray | None = None,
         max_iters: int = 100,
         tol_m: float = 1e-5,
         pitch_tol_rad: float = 1e-3,
-        max_axis_turn_rad: float | None = None,
-        axis_turn_fraction: float = 1.0,
     ) -> IkResult:
-        """Iterate from ``q_seed_rad`` until the position is within ``tol_m`` and the pitch settled.
+        """Iterate from ``q_seed_rad`` until the position is within ``tol_m`` and the axis settled.
 
-        ``max_axis_turn_rad`` and ``axis_turn_fraction`` bound how far this solve may turn the
-        approach axis towards the preferred one: at most that angle, and at most that fraction
-        of the remaining angle. The control loop passes small values per tick, so the secondary
-        task converges smoothly (exponentially, rate-capped) instead of jumping: null-space
-        motion, which the servos track imperfectly, then never shows up as marker speed.
+        ``axis`` is the approach axis the secondary task aims for (unit vector, world); None
+        means ``preferred_axis(target_m)``. The control loop passes its own smoothed axis.
         """
         q = np.clip(np.asarray(q_seed_rad, dtype=np.float64).copy(), self.lower_rad, self.upper_rad)
-        d_axis = self.preferred_axis(target_m)
-        if max_axis_turn_rad is not None:
-            _, a0 = self.forward_m(q)
-            angle = math.acos(float(np.clip(np.dot(a0, d_axis), -1.0, 1.0)))
-            d_axis = _turn_towards(a0, d_axis, min(max_axis_turn_rad, axis_turn_fraction * angle))
+        d_axis = self.preferred_axis(target_m) if axis is None else np.asarray(axis, dtype=np.float64)
         it = 0
         e_p_norm = math.inf
         e_o_norm = math.inf
@@ -381,7 +403,7 @@ class ArmSim:
         arm: ArmModel | None = None,
         *,
         home_xyz_cm: Vec3 = DEFAULT_HOME_CM,
-        reach_volume: WorkVolume = DEFAULT_WORK_VOLUME,
+        reach_volume: WorkVolume | None = None,
         max_speed_cm_s: float = MAX_SPEED_CM_S,
         accel_cm_s2: float = DEFAULT_ACCEL_CM_S2,
         control_hz: float = DEFAULT_CONTROL_HZ,
@@ -390,7 +412,7 @@ class ArmSim:
         self.arm = arm if arm is not None else load_arm_model("auto")
         self.model = self.arm.model
         self.data = mujoco.MjData(self.model)
-        self.reach_volume = reach_volume
+        self.reach_volume = reach_volume if reach_volume is not None else self.arm.reach_volume
         self.max_speed_cm_s = float(max_speed_cm_s)
         self.accel_cm_s2 = float(accel_cm_s2)
         self.timestep_s = float(self.model.opt.timestep)
@@ -443,6 +465,9 @@ class ArmSim:
         self._speed_m_s = 0.0
         self._dir = np.zeros(3)
         self._limit_m_s = setpoint_speed_cm_s(self.max_speed_cm_s) / 100.0
+        self._speed_limit_cm_s = self.max_speed_cm_s
+        self.governor_holds = 0
+        self._axis_ref = self.ik.forward_m(q)[1]
         self._ik_pending = False
         self._stopped = False
         self._steps = 0
@@ -501,6 +526,7 @@ class ArmSim:
         speed_cm_s = min(float(max_speed_cm_s), self.max_speed_cm_s)
         self._goal_m = _m(goal_cm)
         self._limit_m_s = setpoint_speed_cm_s(speed_cm_s) / 100.0
+        self._speed_limit_cm_s = speed_cm_s
         delta = self._goal_m - self._sp_m
         dist = float(np.linalg.norm(delta))
         new_dir = delta / dist if dist > 1e-12 else np.zeros(3)
@@ -532,6 +558,7 @@ class ArmSim:
         self._goal_m = self._sp_m.copy()
         self._speed_m_s = 0.0
         self._dir = np.zeros(3)
+        self._axis_ref = self.ik.forward_m(q)[1]
         self._ik_pending = False
         self._stopped = True
 
@@ -539,46 +566,56 @@ class ArmSim:
 
     def _control_tick(self) -> None:
         dt = self.control_period_s
-        travel_m = 0.0
-        if self.ee_speed_cm_s() < GOVERNOR_FRACTION * self._limit_m_s * 100.0 / SETPOINT_SPEED_FRACTION:
-            travel_m = self._advance_setpoint(dt)
-        if self._ik_pending:
-            at_goal = self._speed_m_s == 0.0 and bool(np.array_equal(self._sp_m, self._goal_m))
-            # The gripper turns towards its preferred pitch along the path (in proportion to the
-            # distance travelled), and in place only once the set-point holds still.
-            if at_goal:
-                turn_rad, fraction = MAX_AXIS_TURN_RAD_S * dt, dt / AXIS_TURN_TIME_CONSTANT_S
-            else:
-                turn_rad, fraction = AXIS_TURN_PER_M * travel_m, 1.0
-            res = self.ik.solve(
-                self._sp_m,
-                self._q_target,
-                max_iters=8,
-                max_axis_turn_rad=turn_rad,
-                axis_turn_fraction=fraction,
-            )
+        # Speed governor, the last line of the speed limit: while the measured marker is at
+        # GOVERNOR_FRACTION of the limit, the set-point waits (stick-slip in the joints' static
+        # friction releases stored servo error in bursts that the margin alone does not cover).
+        if self._speed_m_s == 0.0 or self.ee_speed_cm_s() < GOVERNOR_FRACTION * self._speed_limit_cm_s:
+            self._advance_setpoint(dt)
+        else:
+            self.governor_holds += 1
+        # Stopped means still: no re-orientation in place either.
+        axis_turning = False if self._stopped else self._update_axis(dt)
+        if self._ik_pending or axis_turning:
+            res = self.ik.solve(self._sp_m, self._q_target, axis=self._axis_ref, max_iters=8)
             self.last_ik = res
             step_max = MAX_JOINT_SPEED_RAD_S * dt
             change = res.qpos_rad - self._q_target
-            q = self._q_target + np.clip(change, -step_max, step_max)
-            self._q_target = q
+            self._q_target = self._q_target + np.clip(change, -step_max, step_max)
+            at_goal = self._speed_m_s == 0.0 and bool(np.array_equal(self._sp_m, self._goal_m))
             settled = res.converged and float(np.max(np.abs(change))) < 1e-7
-            self._ik_pending = not (at_goal and settled)
-        if self._ik_pending or self._lag_pending:
-            # Lag equalisation: joints with quicker servos get their targets through a first-order
-            # filter that makes up the difference, so all joints lag the IK by the same time and
-            # the marker stays on the straight line (and under the speed limit) in transients.
+            self._ik_pending = not (at_goal and settled and not axis_turning)
+            self._lag_pending = True
+        if self._lag_pending:
+            # Lag equalisation: the joints with quicker servos get their targets through a
+            # first-order filter that makes up the difference to the slowest one, so all joints
+            # lag the IK by about the same time and the marker stays on the line, under the
+            # speed limit, through transients.
             ctrl = self._ctrl_filtered + self._lag_alpha * (self._q_target - self._ctrl_filtered)
+            if float(np.max(np.abs(ctrl - self._q_target))) < 1e-9:
+                ctrl = self._q_target.copy()
+                self._lag_pending = False
             self._ctrl_filtered = ctrl
             self.data.ctrl[self._act] = ctrl
-            self._lag_pending = bool(np.max(np.abs(ctrl - self._q_target)) > 1e-7)
-            if not self._lag_pending:
-                self._ctrl_filtered = self._q_target.copy()
-                self.data.ctrl[self._act] = self._q_target
         g = self._grip_ctrl
         step = GRIPPER_SPEED_M_S * dt
         self._grip_ctrl = g + float(np.clip(self._grip_goal - g, -step, step))
         self.data.ctrl[self.arm.gripper_actuator_id] = self._grip_ctrl
+
+    def _update_axis(self, dt: float) -> bool:
+        """Turn the IK's approach-axis target towards the preferred one; True while it turns.
+
+        The turn rate is a smooth saturation, ``MAX_AXIS_TURN_RAD_S x tanh(angle / (rate x
+        time constant))``: exponential near the goal, capped far from it, and without kinks,
+        so the null-space motion it causes changes joint velocities smoothly (a velocity step
+        there would show up as a marker speed transient, since the servos track it imperfectly).
+        """
+        want = self.ik.preferred_axis(self._sp_m)
+        angle = math.acos(float(np.clip(np.dot(self._axis_ref, want), -1.0, 1.0)))
+        if angle < AXIS_SETTLED_RAD:
+            return False
+        rate = MAX_AXIS_TURN_RAD_S * math.tanh(angle / (MAX_AXIS_TURN_RAD_S * AXIS_TURN_TIME_CONSTANT_S))
+        self._axis_ref = _turn_towards(self._axis_ref, want, rate * dt)
+        return True
 
     def _advance_setpoint(self, dt: float) -> float:
         """Move the set-point one tick along the line to the goal (trapezoidal speed profile).

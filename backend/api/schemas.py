@@ -82,7 +82,9 @@ class ProgressOut(BaseModel):
     countdown_s: float
     accepted_points: int
     rejected: dict[str, int]
-    validation_index: int
+    validation_index: int = Field(
+        description="1-based index of the validation point being held during validation; the total after it, 0 before"
+    )
     validation_total: int
     instruction: str
     message: str
@@ -140,6 +142,7 @@ class ArmOut(BaseModel):
 
 
 class ControlStateOut(BaseModel):
+    now_s: float = Field(description="the device clock now [s]; event times are on the same clock")
     running: bool
     estopped: bool
     participant_id: int | None
@@ -156,6 +159,7 @@ class ControlStateOut(BaseModel):
         c = s.cursor
         refusal = c.last_refusal if c else None
         return cls(
+            now_s=s.now_s,
             running=s.running,
             estopped=s.estopped,
             participant_id=s.participant_id,

@@ -44,10 +44,14 @@ class PolynomialCalibration:
     method: str = METHOD
 
     @staticmethod
-    def fit(points: CalibrationPoints, *, outlier_k: float = 3.0, reject_outliers: bool = True) -> PolynomialCalibration:
+    def fit(
+        points: CalibrationPoints, *, outlier_k: float = 3.0, reject_outliers: bool = True
+    ) -> PolynomialCalibration:
         n = len(points)
         if n < 30:
-            raise CalibrationError(f"the polynomial needs at least 30 calibration points, got {n}; record a longer trajectory")
+            raise CalibrationError(
+                f"the polynomial needs at least 30 calibration points, got {n}; record a longer trajectory"
+            )
         raw = _raw4(points.left_xy_px, points.right_xy_px)
         scaler = Standardizer.fit(raw)
         design = quadratic_basis(scaler.apply(raw))
@@ -56,7 +60,11 @@ class PolynomialCalibration:
         coef, *_ = np.linalg.lstsq(design[keep], target[keep], rcond=None)
         resid = target[keep] - design[keep] @ coef
         sd = np.sqrt(np.mean(resid**2, axis=0))
-        info = {"n_points": int(n), "n_outliers": int(n - keep.sum()), "train_rms_cm": float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))}
+        info = {
+            "n_points": int(n),
+            "n_outliers": int(n - keep.sum()),
+            "train_rms_cm": float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))),
+        }
         return PolynomialCalibration(scaler, coef, sd, info)
 
     def predict(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> tuple[FloatArray, None]:
@@ -77,10 +85,19 @@ class PolynomialCalibration:
         mean, _ = self.predict(np.array([[lx, ly]]), np.array([[rx, ry]]))
         m = mean[0]
         s = self.residual_sd_cm
-        return GazePoint(sample.t_s, Vec3(float(m[0]), float(m[1]), float(m[2])), Vec3(float(s[0]), float(s[1]), float(s[2])))
+        return GazePoint(
+            sample.t_s,
+            Vec3(float(m[0]), float(m[1]), float(m[2])),
+            Vec3(float(s[0]), float(s[1]), float(s[2])),
+        )
 
     def to_bytes(self) -> bytes:
-        arrays = {"scaler_mean": self.scaler.mean, "scaler_scale": self.scaler.scale, "coef": self.coef, "residual_sd_cm": self.residual_sd_cm}
+        arrays = {
+            "scaler_mean": self.scaler.mean,
+            "scaler_scale": self.scaler.scale,
+            "coef": self.coef,
+            "residual_sd_cm": self.residual_sd_cm,
+        }
         return storage.pack({"method": METHOD, "info": self.info}, arrays)
 
     @staticmethod
@@ -90,7 +107,9 @@ class PolynomialCalibration:
 
     @staticmethod
     def _from_unpacked(meta: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> PolynomialCalibration:
-        scaler = Standardizer(storage.require(arrays, "scaler_mean", (4,)), storage.require(arrays, "scaler_scale", (4,)))
+        scaler = Standardizer(
+            storage.require(arrays, "scaler_mean", (4,)), storage.require(arrays, "scaler_scale", (4,))
+        )
         coef = storage.require(arrays, "coef", (15, 3))
         sd = storage.require(arrays, "residual_sd_cm", (3,))
         info = meta.get("info", {})

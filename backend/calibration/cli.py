@@ -42,7 +42,15 @@ def _fail(msg: str) -> None:
     sys.stderr.write(f"error: {msg}\n")
 
 
-def run_fit(train_path: str, out_path: str, method: str = "gp", *, seed: int = 0, lag_s: float | None = None, quiet: bool = False) -> dict[str, Any]:
+def run_fit(
+    train_path: str,
+    out_path: str,
+    method: str = "gp",
+    *,
+    seed: int = 0,
+    lag_s: float | None = None,
+    quiet: bool = False,
+) -> dict[str, Any]:
     """Fit a calibration to a TRAIN file and write the model file (atomically)."""
     if method not in METHODS:
         raise InputDataError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
@@ -64,7 +72,9 @@ def run_fit(train_path: str, out_path: str, method: str = "gp", *, seed: int = 0
             _out(f"  {fraction:4.0%} {stage}")
 
     try:
-        model = fit_calibration(data, method, progress=progress, rng=np.random.default_rng(seed), options=FitOptions(lag_s=lag_s))
+        model = fit_calibration(
+            data, method, progress=progress, rng=np.random.default_rng(seed), options=FitOptions(lag_s=lag_s)
+        )
     except CalibrationError as exc:
         raise CalibrationError(f"{train_path}: {exc}") from exc
     atomic_write_bytes(out_path, model.to_bytes())
@@ -137,10 +147,14 @@ def _add_commands(sub: Any) -> None:
         "target_x_cm,target_y_cm,target_z_cm (pupil cells empty where that eye was not detected).",
     )
     fit.add_argument("train", help="TRAIN.csv")
-    fit.add_argument("--method", choices=METHODS, default="gp", help="gp (default) or poly (2nd-order polynomial baseline)")
+    fit.add_argument(
+        "--method", choices=METHODS, default="gp", help="gp (default) or poly (2nd-order polynomial baseline)"
+    )
     fit.add_argument("--out", required=True, help="model file to write")
     fit.add_argument("--seed", type=int, default=0, help="random seed of the fit (subsets, restarts)")
-    fit.add_argument("--lag-s", type=float, default=None, help="marker lag [s] to use instead of estimating it")
+    fit.add_argument(
+        "--lag-s", type=float, default=None, help="marker lag [s] to use instead of estimating it"
+    )
     fit.add_argument("--quiet", action="store_true")
     fit.set_defaults(func=_cmd_fit)
     pred = sub.add_parser(
@@ -161,12 +175,14 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     cal = subparsers.add_parser("calibration", help="fit and apply 3-D gaze calibrations offline")
     sub = cal.add_subparsers(dest="calibration_command", required=True)
     _add_commands(sub)
-    return cal  # type: ignore[no-any-return]
+    return cal
 
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    parser = argparse.ArgumentParser(prog="vergence calibration", description="Fit and apply 3-D gaze calibrations.")
+    parser = argparse.ArgumentParser(
+        prog="vergence calibration", description="Fit and apply 3-D gaze calibrations."
+    )
     sub = parser.add_subparsers(dest="calibration_command", required=True)
     _add_commands(sub)
     args = parser.parse_args(argv)

@@ -104,7 +104,9 @@ class CalibrationPoints:
         return int(self.t_s.shape[0])
 
     def subset(self, idx: NDArray[np.intp] | NDArray[np.bool_]) -> CalibrationPoints:
-        return CalibrationPoints(self.t_s[idx], self.left_xy_px[idx], self.right_xy_px[idx], self.target_xyz_cm[idx])
+        return CalibrationPoints(
+            self.t_s[idx], self.left_xy_px[idx], self.right_xy_px[idx], self.target_xyz_cm[idx]
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,7 +154,7 @@ def pupil_speed_px_s(t_s: FloatArray, left_xy_px: FloatArray, right_xy_px: Float
         sp[~ok | ~np.isfinite(sp)] = np.nan
         speeds.append(sp)
     both = np.vstack(speeds)
-    return np.where(np.all(np.isfinite(both), axis=0), np.max(both, axis=0), np.nan)  # type: ignore[no-any-return]
+    return np.where(np.all(np.isfinite(both), axis=0), np.max(both, axis=0), np.nan)
 
 
 def adaptive_saccade_threshold_px_s(
@@ -212,10 +214,12 @@ def _blink_edge(t_s: FloatArray, invalid_t_s: FloatArray, margin_s: float) -> ND
     j = np.searchsorted(invalid_t_s, t_s)
     d_next = np.where(j < invalid_t_s.size, invalid_t_s[np.minimum(j, invalid_t_s.size - 1)] - t_s, np.inf)
     d_prev = np.where(j > 0, t_s - invalid_t_s[np.maximum(j - 1, 0)], np.inf)
-    return np.minimum(d_next, d_prev) <= margin_s  # type: ignore[no-any-return]
+    return np.minimum(d_next, d_prev) <= margin_s
 
 
-def _rate_limit(t_s: FloatArray, candidate: NDArray[np.bool_], min_interval_s: float, last_t_s: float) -> tuple[NDArray[np.bool_], float]:
+def _rate_limit(
+    t_s: FloatArray, candidate: NDArray[np.bool_], min_interval_s: float, last_t_s: float
+) -> tuple[NDArray[np.bool_], float]:
     keep = np.zeros_like(candidate)
     last = last_t_s
     for i in np.flatnonzero(candidate):
@@ -266,7 +270,11 @@ def collect_points(
     """Apply the collection rules to whole recordings (eye samples sorted by time, NaN
     pupil coordinates where not detected; marker samples in any order)."""
     t = np.asarray(t_s, dtype=np.float64)
-    if t.ndim != 1 or np.asarray(left_xy_px).shape != (t.size, 2) or np.asarray(right_xy_px).shape != (t.size, 2):
+    if (
+        t.ndim != 1
+        or np.asarray(left_xy_px).shape != (t.size, 2)
+        or np.asarray(right_xy_px).shape != (t.size, 2)
+    ):
         raise CalibrationError("eye arrays must be t_s (n,), left_xy_px (n, 2), right_xy_px (n, 2)")
     if t.size > 1 and not np.all(np.diff(t) > 0):
         raise CalibrationError("eye sample times must be strictly increasing")
@@ -276,7 +284,9 @@ def collect_points(
     left = np.asarray(left_xy_px, dtype=np.float64)
     right = np.asarray(right_xy_px, dtype=np.float64)
     points = CalibrationPoints(t[keep], left[keep], right[keep], target[keep])
-    return CollectionResult(points, _progress(reasons, target_points, float(t[-1]) if t.size else math.nan), reasons)
+    return CollectionResult(
+        points, _progress(reasons, target_points, float(t[-1]) if t.size else math.nan), reasons
+    )
 
 
 def smooth_pupils(
@@ -329,7 +339,12 @@ class CalibrationCollector:
     ``collect_points`` gives on the whole recordings.
     """
 
-    def __init__(self, config: CollectionConfig = CollectionConfig(), lag_s: float = 0.0, target_points: int | None = None) -> None:
+    def __init__(
+        self,
+        config: CollectionConfig = CollectionConfig(),
+        lag_s: float = 0.0,
+        target_points: int | None = None,
+    ) -> None:
         self.config = config
         self.lag_s = float(lag_s)
         self.target_points = target_points
@@ -349,7 +364,9 @@ class CalibrationCollector:
     def add_eye(self, samples: Iterable[BinocularSample]) -> None:
         for s in samples:
             if self._t and s.t_s <= self._t[-1]:
-                raise CalibrationError(f"eye samples must arrive in increasing time ({s.t_s} after {self._t[-1]})")
+                raise CalibrationError(
+                    f"eye samples must arrive in increasing time ({s.t_s} after {self._t[-1]})"
+                )
             lv = s.left.valid and math.isfinite(s.left.x_px) and math.isfinite(s.left.y_px)
             rv = s.right.valid and math.isfinite(s.right.x_px) and math.isfinite(s.right.y_px)
             self._t.append(s.t_s)
@@ -367,13 +384,17 @@ class CalibrationCollector:
             if not m.valid or not all(math.isfinite(v) for v in m.xyz_cm):
                 continue
             if self._mt and m.t_s <= self._mt[-1]:
-                raise CalibrationError(f"marker samples must arrive in increasing time ({m.t_s} after {self._mt[-1]})")
+                raise CalibrationError(
+                    f"marker samples must arrive in increasing time ({m.t_s} after {self._mt[-1]})"
+                )
             self._mt.append(m.t_s)
             self._mx.append((m.xyz_cm[0], m.xyz_cm[1], m.xyz_cm[2]))
         self._decide(final=False)
 
     def progress(self) -> CollectionProgress:
-        return _progress(np.array(self._reasons, dtype=np.int8), self.target_points, self._t[-1] if self._t else math.nan)
+        return _progress(
+            np.array(self._reasons, dtype=np.int8), self.target_points, self._t[-1] if self._t else math.nan
+        )
 
     def finish(self) -> CollectionResult:
         """Decide the samples still pending (end of both streams) and return everything."""

@@ -54,7 +54,9 @@ class PupilTable:
         return int(self.t_s.shape[0])
 
 
-def _err(path: str, problem: str, fix: str, line: int | None = None, column: str | None = None) -> InputDataError:
+def _err(
+    path: str, problem: str, fix: str, line: int | None = None, column: str | None = None
+) -> InputDataError:
     where = path
     if line is not None:
         where += f", line {line}"
@@ -72,7 +74,9 @@ def _open_text(path: str) -> IO[str]:
     try:
         return open(p, encoding="utf-8-sig", newline="")
     except OSError as exc:
-        raise InputDataError(f"{path}: cannot be read ({exc.strerror}). Check the file's permissions.") from exc
+        raise InputDataError(
+            f"{path}: cannot be read ({exc.strerror}). Check the file's permissions."
+        ) from exc
 
 
 def _parse_number(text: str, path: str, line: int, column: str, allow_missing: bool) -> float:
@@ -80,13 +84,31 @@ def _parse_number(text: str, path: str, line: int, column: str, allow_missing: b
     if s in _MISSING:
         if allow_missing:
             return math.nan
-        raise _err(path, "the cell is empty or NaN, but this column needs a number on every row", "Fill it in or remove the row", line, column)
+        raise _err(
+            path,
+            "the cell is empty or NaN, but this column needs a number on every row",
+            "Fill it in or remove the row",
+            line,
+            column,
+        )
     try:
         v = float(s)
     except ValueError:
-        raise _err(path, f"{s[:40]!r} is not a number", "Use plain decimal numbers (a dot as decimal separator)", line, column) from None
+        raise _err(
+            path,
+            f"{s[:40]!r} is not a number",
+            "Use plain decimal numbers (a dot as decimal separator)",
+            line,
+            column,
+        ) from None
     if not math.isfinite(v):
-        raise _err(path, f"{s!r} is not a finite number", "Use finite values (leave a pupil cell empty when the eye was not detected)", line, column)
+        raise _err(
+            path,
+            f"{s!r} is not a finite number",
+            "Use finite values (leave a pupil cell empty when the eye was not detected)",
+            line,
+            column,
+        )
     return v
 
 
@@ -99,14 +121,23 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
         except UnicodeDecodeError:
             raise InputDataError(f"{path}: is not a UTF-8 text CSV file. Export it as CSV (UTF-8).") from None
         except csv.Error as exc:
-            raise InputDataError(f"{path}: is not a readable CSV file ({exc}). Export it as comma-separated values.") from None
+            raise InputDataError(
+                f"{path}: is not a readable CSV file ({exc}). Export it as comma-separated values."
+            ) from None
     if not rows:
-        raise InputDataError(f"{path}: the file is empty. It needs a header line with the columns {', '.join(required)}.")
+        raise InputDataError(
+            f"{path}: the file is empty. It needs a header line with the columns {', '.join(required)}."
+        )
     header_line, header = rows[0]
     names = [h.strip() for h in header]
     dupes = sorted({n for n in names if names.count(n) > 1 and n})
     if dupes:
-        raise _err(path, f"the header repeats the column(s) {', '.join(dupes)}", "Keep one column of each name", header_line)
+        raise _err(
+            path,
+            f"the header repeats the column(s) {', '.join(dupes)}",
+            "Keep one column of each name",
+            header_line,
+        )
     missing = [c for c in required if c not in names]
     if missing:
         raise _err(
@@ -125,7 +156,12 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
     lines = np.empty(n, dtype=np.int64)
     for i, (line, cells) in enumerate(data):
         if len(cells) != len(names):
-            raise _err(path, f"expected {len(names)} cells as in the header, found {len(cells)}", "Check for missing or extra commas", line)
+            raise _err(
+                path,
+                f"expected {len(names)} cells as in the header, found {len(cells)}",
+                "Check for missing or extra commas",
+                line,
+            )
         lines[i] = line
         t[i] = _parse_number(cells[col["t_s"]], path, line, "t_s", allow_missing=False)
         t_text.append(cells[col["t_s"]].strip())
@@ -176,7 +212,9 @@ def atomic_text_writer(path: str) -> Iterator[IO[str]]:
     target = Path(path)
     directory = target.parent if str(target.parent) else Path(".")
     if not directory.is_dir():
-        raise InputDataError(f"{path}: the directory {directory} does not exist. Create it or choose another output path.")
+        raise InputDataError(
+            f"{path}: the directory {directory} does not exist. Create it or choose another output path."
+        )
     if target.is_dir():
         raise InputDataError(f"{path}: is a directory. Give a file name for the output.")
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
@@ -196,7 +234,9 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
     target = Path(path)
     directory = target.parent if str(target.parent) else Path(".")
     if not directory.is_dir():
-        raise InputDataError(f"{path}: the directory {directory} does not exist. Create it or choose another output path.")
+        raise InputDataError(
+            f"{path}: the directory {directory} does not exist. Create it or choose another output path."
+        )
     if target.is_dir():
         raise InputDataError(f"{path}: is a directory. Give a file name for the model.")
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
@@ -212,7 +252,9 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
         raise
 
 
-def write_predictions(path: str, t_text: Sequence[str], mean_cm: FloatArray, sd_cm: FloatArray | None) -> None:
+def write_predictions(
+    path: str, t_text: Sequence[str], mean_cm: FloatArray, sd_cm: FloatArray | None
+) -> None:
     """The OUTPUT file, atomically."""
     with atomic_text_writer(path) as fh:
         w = csv.writer(fh, lineterminator="\n")

@@ -49,7 +49,10 @@ OUTLIER_CM = 4.0
 def _rows(a: FloatArray | None) -> list[list[float | None]] | None:
     if a is None:
         return None
-    return [[float(v) if math.isfinite(float(v)) else None for v in row] for row in np.asarray(a, dtype=np.float64)]
+    return [
+        [float(v) if math.isfinite(float(v)) else None for v in row]
+        for row in np.asarray(a, dtype=np.float64)
+    ]
 
 
 def _num(v: float) -> float | None:
@@ -139,10 +142,12 @@ class SplitEvaluation:
 def _outside_95(true_cm: FloatArray, pred_cm: FloatArray, sd_cm: FloatArray) -> NDArray[np.bool_]:
     with np.errstate(divide="ignore", invalid="ignore"):
         m2 = np.sum(((pred_cm - true_cm) / sd_cm) ** 2, axis=1)
-    return ~(m2 <= CHI2_3DOF_95)  # type: ignore[no-any-return]
+    return ~(m2 <= CHI2_3DOF_95)
 
 
-def score_split(method: str, n_train: int, true_cm: FloatArray, pred_cm: FloatArray, sd_cm: FloatArray | None) -> SplitEvaluation:
+def score_split(
+    method: str, n_train: int, true_cm: FloatArray, pred_cm: FloatArray, sd_cm: FloatArray | None
+) -> SplitEvaluation:
     summary = ErrorSummary.of(true_cm, pred_cm)
     eu = np.linalg.norm(pred_cm - true_cm, axis=1)
     over = eu > OUTLIER_CM
@@ -153,7 +158,18 @@ def score_split(method: str, n_train: int, true_cm: FloatArray, pred_cm: FloatAr
         coverage = float(np.mean(~outside[ok])) if ok.any() else math.nan
     else:
         n_out, coverage = 0, math.nan
-    return SplitEvaluation(method, n_train, int(true_cm.shape[0]), summary, int(over.sum()), n_out, coverage, true_cm, pred_cm, sd_cm)
+    return SplitEvaluation(
+        method,
+        n_train,
+        int(true_cm.shape[0]),
+        summary,
+        int(over.sum()),
+        n_out,
+        coverage,
+        true_cm,
+        pred_cm,
+        sd_cm,
+    )
 
 
 def evaluate_split(
@@ -163,8 +179,13 @@ def evaluate_split(
     *,
     train_fraction: float = 0.7,
     options: Any = None,
+    rows: Any = None,
 ) -> SplitEvaluation:
-    """Fit on a random ``train_fraction`` of the points, score on the rest (paper 000)."""
+    """Fit on a random ``train_fraction`` of the points, score on the rest (paper 000).
+
+    ``options`` / ``rows``: as ``model.fit_points`` (``rows`` lets the GP pair its
+    coordinates with their own lags; ``options.lag_s`` must then be the points' lag).
+    """
     from backend.calibration.model import fit_points  # model imports this module's users
 
     if not 0 < train_fraction < 1:
@@ -176,7 +197,7 @@ def evaluate_split(
     if n_train < 2 or n - n_train < 1:
         raise CalibrationError(f"{n} points are too few for a {train_fraction:.0%} split")
     train, test = np.sort(perm[:n_train]), np.sort(perm[n_train:])
-    model = fit_points(points.subset(train), method, options=options, rng=gen)
+    model = fit_points(points.subset(train), method, options=options, rng=gen, rows=rows)
     pred, sd = model.predict(points.left_xy_px[test], points.right_xy_px[test])
     return score_split(method, n_train, points.target_xyz_cm[test], pred, sd)
 
@@ -232,13 +253,29 @@ def evaluate_fixations(
     if t.ndim != 1 or left.shape != (t.size, 2) or right.shape != (t.size, 2):
         raise CalibrationError("validation arrays must be t_s (n,), left_xy_px (n, 2), right_xy_px (n, 2)")
     if config is None:
-        config = CollectionConfig(saccade_speed_px_s=adaptive_saccade_threshold_px_s(pupil_speed_px_s(t, left, right)))
+        config = CollectionConfig(
+            saccade_speed_px_s=adaptive_saccade_threshold_px_s(pupil_speed_px_s(t, left, right))
+        )
     # The collection rules without a marker (a fake, always-present marker) mark clean samples.
     fake_t = np.array([t.min() - 1.0, t.max() + 1.0]) if t.size else np.array([0.0, 1.0])
-    reasons, _ = classify_samples(t, left, right, fake_t, np.zeros((2, 3)), CollectionConfig(
-        min_interval_s=0.0, blink_margin_s=config.blink_margin_s,
-        saccade_speed_px_s=config.saccade_speed_px_s, max_marker_gap_s=math.inf,
-    ), 0.0) if t.size else (np.zeros(0, dtype=np.int8), None)
+    reasons, _ = (
+        classify_samples(
+            t,
+            left,
+            right,
+            fake_t,
+            np.zeros((2, 3)),
+            CollectionConfig(
+                min_interval_s=0.0,
+                blink_margin_s=config.blink_margin_s,
+                saccade_speed_px_s=config.saccade_speed_px_s,
+                max_marker_gap_s=math.inf,
+            ),
+            0.0,
+        )
+        if t.size
+        else (np.zeros(0, dtype=np.int8), None)
+    )
     clean = reasons == Reason.ACCEPTED
     k = len(windows)
     true = np.array([tuple(w.target_xyz_cm) for w in windows], dtype=np.float64).reshape(k, 3)
@@ -261,7 +298,13 @@ def evaluate_fixations(
             sdw[i] = np.median(s[ok], axis=0)
     err = np.linalg.norm(pred - true, axis=1)
     return FixationEvaluation(
-        str(getattr(model, "method", "?")), ErrorSummary.of(true, pred), true, pred, sdw if have_sd else None, counts, err
+        str(getattr(model, "method", "?")),
+        ErrorSummary.of(true, pred),
+        true,
+        pred,
+        sdw if have_sd else None,
+        counts,
+        err,
     )
 
 

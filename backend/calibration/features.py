@@ -30,7 +30,7 @@ BASIS_NAMES = ("linear", "per_eye", "quadratic")
 
 def _quad_terms(a: FloatArray) -> FloatArray:
     iu = np.triu_indices(a.shape[1])
-    return (a[:, :, None] * a[:, None, :])[:, iu[0], iu[1]]  # type: ignore[no-any-return]
+    return (a[:, :, None] * a[:, None, :])[:, iu[0], iu[1]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,7 +50,9 @@ class FeatureMap:
     def z(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> FloatArray:
         return self.vv.apply(version_vergence(left_xy_px, right_xy_px))
 
-    def design(self, basis: str, left_xy_px: FloatArray, right_xy_px: FloatArray, z: FloatArray | None = None) -> FloatArray:
+    def design(
+        self, basis: str, left_xy_px: FloatArray, right_xy_px: FloatArray, z: FloatArray | None = None
+    ) -> FloatArray:
         zz = self.z(left_xy_px, right_xy_px) if z is None else z
         one = np.ones((zz.shape[0], 1))
         if basis == "linear":

@@ -56,7 +56,7 @@ class Standardizer:
         return Standardizer(x.mean(axis=0), np.maximum(x.std(axis=0), 1e-9))
 
     def apply(self, x: FloatArray) -> FloatArray:
-        return (np.asarray(x, dtype=np.float64) - self.mean) / self.scale  # type: ignore[no-any-return]
+        return (np.asarray(x, dtype=np.float64) - self.mean) / self.scale
 
 
 def linear_basis(z: FloatArray) -> FloatArray:
@@ -120,7 +120,7 @@ class OutputTransform:
             return t.copy()
         d = 1.0 / t[:, 2]
         rel = np.stack([t[:, 0] * d, t[:, 1] * d, d], axis=1)
-        return rel @ self.axes + self.eye_cm  # type: ignore[no-any-return]
+        return rel @ self.axes + self.eye_cm
 
     def inverse_sd(self, t: FloatArray, sd_t: FloatArray) -> FloatArray:
         """Per-axis Cartesian sd from independent model-coordinate sds (delta method:
@@ -136,7 +136,7 @@ class OutputTransform:
         j_v = d[:, None] * b2
         j_q = -(d * d)[:, None] * (a + t[:, 0:1] * b1 + t[:, 1:2] * b2)
         var = (j_u * sd_t[:, 0:1]) ** 2 + (j_v * sd_t[:, 1:2]) ** 2 + (j_q * sd_t[:, 2:3]) ** 2
-        return np.sqrt(var)  # type: ignore[no-any-return]
+        return np.sqrt(var)
 
     def cm_weights(self, t: FloatArray) -> FloatArray:
         """(n, 3) factors that turn model-coordinate residuals into approximate cm."""
@@ -163,15 +163,15 @@ class ViewpointFit:
     distance_cm: float  # from the viewpoint to the targets' centroid (inf for raw)
 
 
-def _projective_residual_cm(eye: FloatArray, basis: FloatArray, targets: FloatArray) -> FloatArray:
+def _projective_residual_cm(eye: FloatArray, q_basis: FloatArray, targets: FloatArray) -> FloatArray:
+    """Residuals [~cm] of the least-squares fit of the projective coordinates by the basis
+    (orthonormal columns ``q_basis``), scaled to cm by the depth (``cm_weights``)."""
     tr = OutputTransform.projective(eye, targets)
     rel = (targets - eye) @ tr.axes.T
     if np.any(rel[:, 2] <= 1e-3):
         return np.full(targets.size, 1e3)
     t = tr.forward(targets)
-    w = tr.cm_weights(t)
-    coef = weighted_lstsq(basis, t, w)
-    res = (t - basis @ coef) * w
+    res = (t - q_basis @ (q_basis.T @ t)) * tr.cm_weights(t)
     return res.ravel()  # type: ignore[no-any-return]
 
 
@@ -181,7 +181,7 @@ def estimate_viewpoint(
     targets_cm: FloatArray,
     *,
     min_gain: float = 0.05,
-    max_points: int = 400,
+    max_points: int = 300,
     rng: np.random.Generator | None = None,
 ) -> ViewpointFit:
     """The viewpoint that makes the targets best fitted by ``design`` (n, p) columns.
@@ -189,7 +189,9 @@ def estimate_viewpoint(
     Starts along the line through the targets' centroid in the direction the targets
     move when only horizontal vergence (``z[:, 2]``) changes (lines of sight converge on
     the eyes), tries both sides at several distances, refines the best two with
-    ``scipy.optimize.least_squares`` on at most ``max_points`` points. Falls back to the
+    ``scipy.optimize.least_squares`` on at most ``max_points`` points (the coefficients
+    are the plain least-squares fit in projective coordinates, as the mean is fitted
+    later; the residual is scaled to cm so that viewpoints compare). Falls back to the
     raw frame unless the projective fit's rms residual is at least ``min_gain`` (5 %)
     below the raw frame's and the viewpoint lies within 10 m of the targets.
     """
@@ -202,8 +204,8 @@ def estimate_viewpoint(
         sub = np.sort(gen.choice(n, max_points, replace=False))
         targets, b, zz = targets[sub], b[sub], zz[sub]
         n = max_points
-    coef_raw, *_ = np.linalg.lstsq(b, targets, rcond=None)
-    raw_res = targets - b @ coef_raw
+    q_basis, _ = np.linalg.qr(b)
+    raw_res = targets - q_basis @ (q_basis.T @ targets)
     raw_rms = float(np.sqrt(np.mean(np.sum(raw_res**2, axis=1))))
     centroid = targets.mean(axis=0)
     raw_fallback = ViewpointFit(OutputTransform.raw(), raw_rms, raw_rms, False, math.inf)
@@ -218,13 +220,13 @@ def estimate_viewpoint(
     for sign in (1.0, -1.0):
         for dist in (1.0, 1.5, 2.0, 3.0, 5.0, 8.0):
             e = centroid + sign * dist * max(spread, 1.0) * axis
-            r = _projective_residual_cm(e, b, targets)
+            r = _projective_residual_cm(e, q_basis, targets)
             candidates.append((float(r @ r), e))
     candidates.sort(key=lambda c: c[0])
     best: tuple[float, FloatArray] | None = None
-    for _, e0 in candidates[:2]:
+    for _, e0 in candidates[:1]:
         try:
-            sol = least_squares(_projective_residual_cm, e0, args=(b, targets), x_scale=spread, max_nfev=100)
+            sol = least_squares(_projective_residual_cm, e0, args=(q_basis, targets), x_scale=spread, max_nfev=80)
         except (ValueError, np.linalg.LinAlgError):
             continue
         cost = float(sol.fun @ sol.fun)
@@ -237,8 +239,14 @@ def estimate_viewpoint(
     ok = rms <= (1.0 - min_gain) * raw_rms and dist_cm < 1000.0
     log.debug(
         "viewpoint %s at %.1f cm: rms %.3f cm vs raw %.3f cm -> %s",
-        np.round(best[1], 1), dist_cm, rms, raw_rms, "projective" if ok else "raw",
+        np.round(best[1], 1),
+        dist_cm,
+        rms,
+        raw_rms,
+        "projective" if ok else "raw",
     )
     if not ok:
         return ViewpointFit(OutputTransform.raw(), raw_rms, raw_rms, False, dist_cm)
-    return ViewpointFit(OutputTransform.projective(best[1], np.asarray(targets_cm)), rms, raw_rms, True, dist_cm)
+    return ViewpointFit(
+        OutputTransform.projective(best[1], np.asarray(targets_cm)), rms, raw_rms, True, dist_cm
+    )

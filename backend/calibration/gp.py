@@ -90,22 +90,22 @@ def _scaled_sqdist(x1: FloatArray, x2: FloatArray, length_scales: FloatArray) ->
     a = x1 / length_scales
     b = x2 / length_scales
     d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
-    return np.maximum(d2, 0.0)  # type: ignore[no-any-return]
+    return np.maximum(d2, 0.0)
 
 
 def matern(r: FloatArray, nu: float) -> FloatArray:
     """Unit-amplitude Matérn correlation of the scaled distance r (R&W eq. 4.17)."""
     if nu == 2.5:
         s = math.sqrt(5.0) * r
-        return (1.0 + s + s * s / 3.0) * np.exp(-s)  # type: ignore[no-any-return]
+        return (1.0 + s + s * s / 3.0) * np.exp(-s)
     s = math.sqrt(3.0) * r
-    return (1.0 + s) * np.exp(-s)  # type: ignore[no-any-return]
+    return (1.0 + s) * np.exp(-s)
 
 
 def kernel_matrix(x1: FloatArray, x2: FloatArray, hp: GPHyperparameters) -> FloatArray:
     """Noise-free covariance amplitude^2 * Matérn_nu(r) between the rows of x1 and x2."""
     r = np.sqrt(_scaled_sqdist(x1, x2, hp.length_scales))
-    return hp.amplitude_sd**2 * matern(r, hp.nu)  # type: ignore[no-any-return]
+    return hp.amplitude_sd**2 * matern(r, hp.nu)
 
 
 @dataclass(frozen=True, slots=True)
@@ -247,14 +247,24 @@ def fit_hyperparameters(
     for th0 in starts:
         th0 = np.clip(th0, lo, hi)
         res = minimize(
-            objective, th0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
+            objective,
+            th0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=list(zip(lo, hi, strict=True)),
             options={"maxiter": max_iter},
         )
         if best is None or res.fun < best[0]:
             best = (float(res.fun), res.x)
     assert best is not None
     hp = _unpack(best[1], d, nu)
-    log.debug("GP hyperparameters: ls %s amp %.4g noise %.4g (-lml %.4g)", hp.length_scales, hp.amplitude_sd, hp.noise_sd, best[0])
+    log.debug(
+        "GP hyperparameters: ls %s amp %.4g noise %.4g (-lml %.4g)",
+        hp.length_scales,
+        hp.amplitude_sd,
+        hp.noise_sd,
+        best[0],
+    )
     return hp
 
 
@@ -276,7 +286,9 @@ class ExactGP:
         try:
             chol = sla.cholesky(k, lower=True, check_finite=False)
         except np.linalg.LinAlgError as exc:
-            raise CalibrationError("the GP covariance is not positive definite; refit the hyperparameters") from exc
+            raise CalibrationError(
+                "the GP covariance is not positive definite; refit the hyperparameters"
+            ) from exc
         object.__setattr__(self, "x", x)
         object.__setattr__(self, "y", y)
         object.__setattr__(self, "chol", chol)
@@ -284,7 +296,9 @@ class ExactGP:
 
     def log_marginal_likelihood(self) -> float:
         n = self.y.shape[0]
-        return -0.5 * float(self.y @ self.alpha) - float(np.sum(np.log(np.diag(self.chol)))) - 0.5 * n * _LOG_2PI
+        return (
+            -0.5 * float(self.y @ self.alpha) - float(np.sum(np.log(np.diag(self.chol)))) - 0.5 * n * _LOG_2PI
+        )
 
     def predict(self, xs: FloatArray, chunk: int = 4096) -> tuple[FloatArray, FloatArray]:
         """Mean and sd (noise included) at the rows of ``xs``; R&W Alg. 2.1."""
@@ -342,7 +356,9 @@ class LowRankPredictor:
     max_residual_var: float
 
     @staticmethod
-    def from_exact(gp: ExactGP, max_rank: int = 256, tol: float = 1e-3, cover: FloatArray | None = None) -> LowRankPredictor:
+    def from_exact(
+        gp: ExactGP, max_rank: int = 256, tol: float = 1e-3, cover: FloatArray | None = None
+    ) -> LowRankPredictor:
         """Inducing points by pivoted Cholesky of the noise-free kernel over the training
         inputs and ``cover`` (to ``tol`` * noise variance, at most ``max_rank``)."""
         hp = gp.hp
@@ -380,7 +396,7 @@ def cover_points(x: FloatArray, n: int = 512, margin: float = 0.1, seed: int = 0
     hi = x.max(axis=0)
     pad = margin * (hi - lo)
     u = np.random.default_rng(seed).random((n, x.shape[1]))
-    return lo - pad + u * (hi - lo + 2 * pad)  # type: ignore[no-any-return]
+    return lo - pad + u * (hi - lo + 2 * pad)
 
 
 class StackedPredictor:
@@ -433,8 +449,8 @@ class StackedPredictor:
     def _k(self, diff: FloatArray) -> FloatArray:
         s = self._c * np.sqrt(np.einsum("kmd,kmd->km", diff, diff))
         if self.nu == 2.5:
-            return self.amp2 * (1.0 + s + s * s * (1.0 / 3.0)) * np.exp(-s)  # type: ignore[no-any-return]
-        return self.amp2 * (1.0 + s) * np.exp(-s)  # type: ignore[no-any-return]
+            return self.amp2 * (1.0 + s + s * s * (1.0 / 3.0)) * np.exp(-s)
+        return self.amp2 * (1.0 + s) * np.exp(-s)
 
     def predict_one(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Mean (k,) and sd (k,) for one input x (d,)."""

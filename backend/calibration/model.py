@@ -84,7 +84,9 @@ class CalibrationModel(Protocol):
     method: str
     info: dict[str, Any]
 
-    def predict(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+    def predict(
+        self, left_xy_px: FloatArray, right_xy_px: FloatArray
+    ) -> tuple[FloatArray, FloatArray | None]:
         """Mean (n, 3) [cm] and per-axis sd (n, 3) [cm] or None; NaN rows where a pupil is missing."""
         ...
 
@@ -167,7 +169,7 @@ def _report(progress: ProgressCallback | None, stage: str, fraction: float) -> N
 
 
 def _valid_rows(left: FloatArray, right: FloatArray) -> NDArray[np.bool_]:
-    return np.all(np.isfinite(left), axis=1) & np.all(np.isfinite(right), axis=1)  # type: ignore[no-any-return]
+    return np.all(np.isfinite(left), axis=1) & np.all(np.isfinite(right), axis=1)
 
 
 # -- the GP model -----------------------------------------------------------------------------
@@ -191,7 +193,9 @@ class GPCalibration:
 
     method = GP_METHOD
 
-    def __init__(self, parts: _GPParts, info: dict[str, Any], *, low_rank_max: int = 256, low_rank_tol: float = 1e-3) -> None:
+    def __init__(
+        self, parts: _GPParts, info: dict[str, Any], *, low_rank_max: int = 256, low_rank_tol: float = 1e-3
+    ) -> None:
         self._p = parts
         self.info = info
         self._low_rank_max = low_rank_max
@@ -202,7 +206,9 @@ class GPCalibration:
         if parts.hps is not None:
             self.gps = tuple(ExactGP(parts.z_train, parts.residual[:, j], parts.hps[j]) for j in range(3))
             cover = parts.cover if parts.cover is not None else cover_points(parts.z_train)
-            self.low_rank = tuple(LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol, cover) for g in self.gps)
+            self.low_rank = tuple(
+                LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol, cover) for g in self.gps
+            )
             self._stacked = StackedPredictor(list(self.low_rank))
         # The live path's constants, flattened for a few small NumPy calls per sample.
         f = parts.features
@@ -231,7 +237,7 @@ class GPCalibration:
 
     def mean_function(self, left_xy_px: FloatArray, right_xy_px: FloatArray) -> FloatArray:
         """The parametric mean in model coordinates (n, 3)."""
-        return self._p.features.design(self._p.basis, left_xy_px, right_xy_px) @ self._p.coef  # type: ignore[no-any-return]
+        return self._p.features.design(self._p.basis, left_xy_px, right_xy_px) @ self._p.coef
 
     # -- prediction ------------------------------------------------------------------------
     def predict(
@@ -281,7 +287,23 @@ class GPCalibration:
         if basis == "linear":
             row = [1.0, z0, z1, z2, z3]
         elif basis == "quadratic":
-            row = [1.0, z0, z1, z2, z3, z0 * z0, z0 * z1, z0 * z2, z0 * z3, z1 * z1, z1 * z2, z1 * z3, z2 * z2, z2 * z3, z3 * z3]
+            row = [
+                1.0,
+                z0,
+                z1,
+                z2,
+                z3,
+                z0 * z0,
+                z0 * z1,
+                z0 * z2,
+                z0 * z3,
+                z1 * z1,
+                z1 * z2,
+                z1 * z3,
+                z2 * z2,
+                z2 * z3,
+                z3 * z3,
+            ]
         else:
             a0 = (lx - self._l_mean[0]) * self._l_inv[0]
             a1 = (ly - self._l_mean[1]) * self._l_inv[1]
@@ -353,12 +375,16 @@ class GPCalibration:
                 }
             )
             if basis not in BASIS_NAMES or kind not in ("raw", "projective"):
-                raise CalibrationError(f"unknown basis {basis!r} or transform {kind!r} in the calibration file")
+                raise CalibrationError(
+                    f"unknown basis {basis!r} or transform {kind!r} in the calibration file"
+                )
             coef = storage.require(arrays, "coef", (None, 3))
             z_train = storage.require(arrays, "z_train", (None, 4))
             residual = storage.require(arrays, "residual", (z_train.shape[0], 3))
             resid_sd = storage.require(arrays, "resid_sd", (3,))
-            transform = OutputTransform(kind, storage.require(arrays, "eye_cm", (3,)), storage.require(arrays, "axes", (3, 3)))
+            transform = OutputTransform(
+                kind, storage.require(arrays, "eye_cm", (3,)), storage.require(arrays, "axes", (3, 3))
+            )
             hp_meta = meta.get("hyperparameters")
             hps = None if hp_meta is None else tuple(GPHyperparameters.from_dict(h) for h in hp_meta)
             if hps is not None and (len(hps) != 3 or any(h.length_scales.shape != (4,) for h in hps)):
@@ -379,7 +405,9 @@ class GPCalibration:
         except CalibrationError:
             raise
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise CalibrationError(f"the calibration file's metadata is incomplete or corrupt ({exc!r}); fit a new one") from exc
+            raise CalibrationError(
+                f"the calibration file's metadata is incomplete or corrupt ({exc!r}); fit a new one"
+            ) from exc
 
 
 def load_model(data: bytes) -> GPCalibration | PolynomialCalibration:
@@ -393,7 +421,9 @@ def load_model(data: bytes) -> GPCalibration | PolynomialCalibration:
 # -- fitting ----------------------------------------------------------------------------------
 
 
-def manifold_cover(z: FloatArray, target_cm: FloatArray, per_axis: int = 6, margin: float = 0.1) -> FloatArray:
+def manifold_cover(
+    z: FloatArray, target_cm: FloatArray, per_axis: int = 6, margin: float = 0.1
+) -> FloatArray:
     """GP inputs for a grid of targets over the calibration's bounding box (widened by
     ``margin``), through a quadratic inverse map target -> z fitted on the points: the
     inputs a participant can produce lie on a 3-D manifold of the 4-D input space, and
@@ -404,7 +434,7 @@ def manifold_cover(z: FloatArray, target_cm: FloatArray, per_axis: int = 6, marg
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     scaler = Standardizer.fit(target_cm)
     coef, *_ = np.linalg.lstsq(quadratic_basis(scaler.apply(target_cm)), z, rcond=None)
-    return quadratic_basis(scaler.apply(grid)) @ coef  # type: ignore[no-any-return]
+    return quadratic_basis(scaler.apply(grid)) @ coef
 
 
 def _column_lag_targets(
@@ -449,7 +479,11 @@ def _fit_gp_points(
     z = features.z(left, right)
     design = features.design(options.mean_basis, left, right, z)
     _report(progress, "cleaning", 0.0)
-    keep = inlier_mask(design, target, k=options.outlier_k) if options.reject_outliers else np.ones(len(points), dtype=bool)
+    keep = (
+        inlier_mask(design, target, k=options.outlier_k)
+        if options.reject_outliers
+        else np.ones(len(points), dtype=bool)
+    )
     timings["cleaning_s"] = time.perf_counter() - t0
     _report(progress, "geometry", 0.1)
     viewpoint = None
@@ -458,7 +492,11 @@ def _fit_gp_points(
     else:
         vdesign = features.design(options.viewpoint_basis, left, right, z)
         viewpoint = estimate_viewpoint(
-            z[keep], vdesign[keep], target[keep], rng=rng, min_gain=-math.inf if options.output == "projective" else 0.01
+            z[keep],
+            vdesign[keep],
+            target[keep],
+            rng=rng,
+            min_gain=-math.inf if options.output == "projective" else 0.01,
         )
         transform = viewpoint.transform
         if transform.kind == "projective":
@@ -488,7 +526,11 @@ def _fit_gp_points(
         fitted = []
         for j in range(3):
             _report(progress, "hyperparameters", 0.2 + 0.2 * j)
-            fitted.append(fit_hyperparameters(z[sub], residual[sub, j], nu=options.nu, prior=prior, rng=rng, n_restarts=0))
+            fitted.append(
+                fit_hyperparameters(
+                    z[sub], residual[sub, j], nu=options.nu, prior=prior, rng=rng, n_restarts=0
+                )
+            )
         hps = tuple(fitted)
     timings["hyperparameters_s"] = time.perf_counter() - t0 - sum(timings.values())
     _report(progress, "posterior", 0.85)
@@ -539,12 +581,16 @@ def fit_points(
             f"only {n} calibration points; the {method} calibration needs at least {MIN_POINTS[method]}: "
             "record a longer trajectory or check that both pupils are tracked"
         )
-    finite = np.all(np.isfinite(points.target_xyz_cm), axis=1) & _valid_rows(points.left_xy_px, points.right_xy_px)
+    finite = np.all(np.isfinite(points.target_xyz_cm), axis=1) & _valid_rows(
+        points.left_xy_px, points.right_xy_px
+    )
     if not finite.all():
         raise CalibrationError("calibration points must have both pupils and a finite target")
     if method == "poly":
         _report(progress, "fitting", 0.0)
-        model = PolynomialCalibration.fit(points, outlier_k=opts.outlier_k, reject_outliers=opts.reject_outliers)
+        model = PolynomialCalibration.fit(
+            points, outlier_k=opts.outlier_k, reject_outliers=opts.reject_outliers
+        )
         _report(progress, "done", 1.0)
         return model
     return _fit_gp_points(points, opts, gen, progress, rows, float(opts.lag_s or 0.0))
@@ -597,7 +643,11 @@ def select_points(
         sl, sr = smooth_pupils(t, left, right, result.reasons, opts.smooth_half_window_s)
         p = result.points
         result = replace(result, points=CalibrationPoints(p.t_s, sl, sr, p.target_xyz_cm))
-    summary["collection"] = {"n_seen": result.progress.n_seen, "n_accepted": result.progress.n_accepted, **result.progress.rejected}
+    summary["collection"] = {
+        "n_seen": result.progress.n_seen,
+        "n_accepted": result.progress.n_accepted,
+        **result.progress.rejected,
+    }
     _report(progress, "selecting", 1.0)
     return result.points, summary
 
@@ -632,7 +682,12 @@ def fit_calibration(
             "record a longer trajectory with the pupils tracked"
         )
     model = fit_points(
-        points, method, options=replace(opts, lag_s=summary["lag_s"]), rng=rng, progress=sub(0.2, 0.8), rows=data
+        points,
+        method,
+        options=replace(opts, lag_s=summary["lag_s"]),
+        rng=rng,
+        progress=sub(0.2, 0.8),
+        rows=data,
     )
     model.info["selection"] = summary
     model.info["lag_s"] = summary["lag_s"]

@@ -76,7 +76,9 @@ def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSam
     t, left, right = pupil_arrays(eye)
     keep = (t >= mt[0]) & (t <= mt[-1])
     if keep.sum() < 2:
-        raise CalibrationError("the eye and marker recordings do not overlap in time: check both devices' clocks")
+        raise CalibrationError(
+            "the eye and marker recordings do not overlap in time: check both devices' clocks"
+        )
     t, left, right = t[keep], left[keep], right[keep]
     target = np.column_stack([np.interp(t, mt, mx[:, k]) for k in range(3)])
     return CalibrationData(t, left, right, target)
@@ -96,13 +98,17 @@ def fit_and_evaluate(
         return report
 
     data = recording_to_data(recording.eye, recording.marker)
-    model = fit_calibration(data, method, progress=stage("fitting the calibration", 0.0, 0.5), rng=np.random.default_rng(seed))
+    model = fit_calibration(
+        data, method, progress=stage("fitting the calibration", 0.0, 0.5), rng=np.random.default_rng(seed)
+    )
     lag_s = float(model.info.get("lag_s", 0.0))
     options = FitOptions(lag_s=lag_s)
     points, _summary = select_points(data, options)
     report: dict[str, Any] = {"method": method, "lag_s": lag_s, "n_points": len(points)}
     stage("scoring", 0.5, 0.6)("70/30 split", 0.0)
-    report["split"] = _metrics(evaluate_split(points, method, np.random.default_rng(seed), options=options).to_dict())
+    report["split"] = _metrics(
+        evaluate_split(points, method, np.random.default_rng(seed), options=options).to_dict()
+    )
     v_t, v_left, v_right = pupil_arrays(recording.validation_eye)
     windows = list(recording.validation_windows)
     validation = evaluate_fixations(model, v_t, v_left, v_right, windows) if windows else None
@@ -116,7 +122,9 @@ def fit_and_evaluate(
         baseline = fit_points(points, "poly")
         report["baseline"] = {
             "method": "poly",
-            "split": _metrics(evaluate_split(points, "poly", np.random.default_rng(seed), options=options).to_dict()),
+            "split": _metrics(
+                evaluate_split(points, "poly", np.random.default_rng(seed), options=options).to_dict()
+            ),
             "validation": _metrics(evaluate_fixations(baseline, v_t, v_left, v_right, windows).to_dict())
             if windows
             else None,
@@ -185,4 +193,11 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-__all__ = ["CalibrationPoints", "CalibrationRecording", "FitProgress", "FitResult", "fit_and_evaluate", "recording_to_data"]
+__all__ = [
+    "CalibrationPoints",
+    "CalibrationRecording",
+    "FitProgress",
+    "FitResult",
+    "fit_and_evaluate",
+    "recording_to_data",
+]

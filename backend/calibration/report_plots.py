@@ -58,8 +58,18 @@ def _true_vs_predicted(report: dict[str, Any]) -> Any:
         lo, hi = np.inf, -np.inf
         if st is not None and sp is not None:
             yerr = 1.96 * ss[:, k] if ss is not None else None
-            ax.errorbar(st[:, k], sp[:, k], yerr=yerr, fmt="o", ms=2.5, color=_SPLIT_COLOUR, ecolor="#b8cbe3",
-                        elinewidth=0.8, alpha=0.8, label="test points (70/30 split), 95 % interval")
+            ax.errorbar(
+                st[:, k],
+                sp[:, k],
+                yerr=yerr,
+                fmt="o",
+                ms=2.5,
+                color=_SPLIT_COLOUR,
+                ecolor="#b8cbe3",
+                elinewidth=0.8,
+                alpha=0.8,
+                label="test points (70/30 split), 95 % interval",
+            )
             lo, hi = min(lo, np.nanmin(st[:, k])), max(hi, np.nanmax(st[:, k]))
         if vt is not None and vp is not None:
             ax.plot(vt[:, k], vp[:, k], "D", ms=6, color=_VALIDATION_COLOUR, label="validation fixations")
@@ -94,7 +104,9 @@ def _histogram(report: dict[str, Any]) -> Any:
         if not len(err):
             continue
         bins = np.linspace(0, max(6.0, float(np.max(err)) * 1.05), 30).tolist()
-        ax.hist(err, bins=bins, color=colour, alpha=0.6, label=f"{label}: mean {err.mean():.2f} cm", density=True)
+        ax.hist(
+            err, bins=bins, color=colour, alpha=0.6, label=f"{label}: mean {err.mean():.2f} cm", density=True
+        )
         drawn = True
     ax.axvline(4.0, color="#b33", lw=1, ls="--", label="4 cm")
     ax.set_xlabel("Euclidean error [cm]")

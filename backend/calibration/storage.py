@@ -37,11 +37,14 @@ def pack(meta: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> bytes:
         if arr.dtype == object:
             raise CalibrationError(f"array {name!r} has dtype object, which the format does not store")
         clean[name] = arr
-    np.savez_compressed(buf, **{_META: blob}, **clean)
+    save: Any = np.savez_compressed  # NumPy's stub mistypes **arrays against allow_pickle
+    save(buf, **{_META: blob}, **clean)
     return buf.getvalue()
 
 
-def unpack(data: bytes, expected_methods: tuple[str, ...] | None = None) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
+def unpack(
+    data: bytes, expected_methods: tuple[str, ...] | None = None
+) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
     """Metadata and arrays from ``pack``'s bytes; ``CalibrationError`` on anything else."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise CalibrationError("a calibration must be given as bytes")
@@ -54,7 +57,9 @@ def unpack(data: bytes, expected_methods: tuple[str, ...] | None = None) -> tupl
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             names = list(npz.files)
             if _META not in names:
-                raise CalibrationError("this archive is not a Vergence calibration (no meta.json); fit a new one")
+                raise CalibrationError(
+                    "this archive is not a Vergence calibration (no meta.json); fit a new one"
+                )
             meta_bytes = npz[_META].tobytes()
             arrays = {n: np.array(npz[n]) for n in names if n != _META}
     except CalibrationError:
@@ -76,17 +81,23 @@ def unpack(data: bytes, expected_methods: tuple[str, ...] | None = None) -> tupl
         )
     method = meta.get("method")
     if expected_methods is not None and method not in expected_methods:
-        raise CalibrationError(f"unknown calibration method {method!r}; expected one of {', '.join(expected_methods)}")
+        raise CalibrationError(
+            f"unknown calibration method {method!r}; expected one of {', '.join(expected_methods)}"
+        )
     return meta, arrays
 
 
 def require(arrays: dict[str, NDArray[Any]], name: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
     """The float array ``name`` with the given shape (None: any size on that axis)."""
     if name not in arrays:
-        raise CalibrationError(f"the calibration file lacks the array {name!r}; it is corrupt or foreign, fit a new one")
+        raise CalibrationError(
+            f"the calibration file lacks the array {name!r}; it is corrupt or foreign, fit a new one"
+        )
     a = arrays[name]
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
-        raise CalibrationError(f"array {name!r} has shape {a.shape}, expected {shape}; the file is corrupt, fit a new one")
+        raise CalibrationError(
+            f"array {name!r} has shape {a.shape}, expected {shape}; the file is corrupt, fit a new one"
+        )
     if not np.issubdtype(a.dtype, np.floating) and not np.issubdtype(a.dtype, np.integer):
         raise CalibrationError(f"array {name!r} is not numeric; the file is corrupt, fit a new one")
     out = np.asarray(a, dtype=np.float64)

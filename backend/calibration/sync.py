@@ -31,7 +31,6 @@ from backend.calibration.collection import (
     Reason,
     _sorted_markers,
     classify_samples,
-    interpolate_markers,
 )
 from backend.errors import CalibrationError
 
@@ -63,7 +62,7 @@ def quadratic_design(left_xy_px: FloatArray, right_xy_px: FloatArray) -> FloatAr
     f = (f - f.mean(axis=0)) / np.maximum(f.std(axis=0), 1e-9)
     iu = np.triu_indices(4)
     quad = (f[:, :, None] * f[:, None, :])[:, iu[0], iu[1]]
-    return np.hstack([np.ones((f.shape[0], 1)), f, quad])  # type: ignore[no-any-return]
+    return np.hstack([np.ones((f.shape[0], 1)), f, quad])
 
 
 def _r2_curve(q: FloatArray, ys: list[FloatArray]) -> FloatArray:
@@ -115,14 +114,28 @@ def estimate_lag(
     ts = t[idx]
     design = quadratic_design(left[idx], right[idx])
 
+    m = mt.size
+
+    def at(q: FloatArray) -> FloatArray:
+        # interpolate_markers, fast path: np.interp per column, NaN across gaps / outside.
+        hi = np.searchsorted(mt, q)
+        ok = (hi > 0) & (hi < m)
+        gap = mt[np.minimum(hi, m - 1)] - mt[np.maximum(hi - 1, 0)]
+        ok &= gap <= config.max_marker_gap_s
+        vals = np.column_stack([np.interp(q, mt, mx[:, j]) for j in range(mx.shape[1])])
+        vals[~ok] = np.nan
+        return vals
+
     def targets(lags: FloatArray) -> tuple[list[FloatArray], NDArray[np.bool_]]:
-        ys = [interpolate_markers(mt, mx, ts + lag, config.max_marker_gap_s) for lag in lags]
+        ys = [at(ts + lag) for lag in lags]
         ok = np.ones(ts.size, dtype=bool)
         for y in ys:
             ok &= np.all(np.isfinite(y), axis=1)
         return ys, ok
 
-    def curve(lags: FloatArray, keep: NDArray[np.bool_] | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+    def curve(
+        lags: FloatArray, keep: NDArray[np.bool_] | None = None
+    ) -> tuple[FloatArray, NDArray[np.bool_]]:
         ys, ok = targets(lags)
         if keep is not None:
             ok &= keep
@@ -158,7 +171,13 @@ def estimate_lag(
     at_edge = k == 0 or k == coarse.size - 1
     reliable = (not at_edge) and spread > 1e-3 and r2_best > 0.5
     if not reliable:
-        log.warning("lag estimate %.3f s is not reliable (R^2 %.3f, peak %.4f above median, edge %s)", lag, r2_best, spread, at_edge)
+        log.warning(
+            "lag estimate %.3f s is not reliable (R^2 %.3f, peak %.4f above median, edge %s)",
+            lag,
+            r2_best,
+            spread,
+            at_edge,
+        )
     return LagEstimate(lag, r2_best, reliable, coarse, r2c, int(ok.sum()))
 
 
@@ -187,8 +206,16 @@ def estimate_column_lags(
     for j in range(values.shape[1]):
         out.append(
             estimate_lag(
-                t_s, left_xy_px, right_xy_px, marker_t_s, values[:, j : j + 1], config=config,
-                min_lag_s=around_s - half_range_s, max_lag_s=around_s + half_range_s, coarse_step_s=0.01,
+                t_s,
+                left_xy_px,
+                right_xy_px,
+                marker_t_s,
+                values[:, j : j + 1],
+                config=config,
+                min_lag_s=around_s - half_range_s,
+                max_lag_s=around_s + half_range_s,
+                coarse_step_s=0.02,
+                max_samples=3000,
             )
         )
     return out

@@ -88,7 +88,7 @@ class CalibrationTrajectory:
 
     @property
     def segment_starts_s(self) -> FloatArray:
-        return self._starts_s  # type: ignore[attr-defined, no-any-return]
+        return self._starts_s  # type: ignore[attr-defined]
 
     def _locate(self, t_s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
         starts = self.segment_starts_s
@@ -104,7 +104,7 @@ class CalibrationTrajectory:
         s, _ = _min_jerk(tau)
         a = self.waypoints_cm[idx]
         b = self.waypoints_cm[idx + 1]
-        return a + (b - a) * s[:, None]  # type: ignore[no-any-return]
+        return a + (b - a) * s[:, None]
 
     def velocities_at(self, t_s: FloatArray) -> FloatArray:
         """Velocities (n, 3) [cm/s] at times ``t_s`` [s]; zero outside [0, duration]."""
@@ -115,7 +115,7 @@ class CalibrationTrajectory:
         b = self.waypoints_cm[idx + 1]
         v = (b - a) * (ds / self.segment_durations_s[idx])[:, None]
         v[(t < 0.0) | (t > self.duration_s)] = 0.0
-        return v  # type: ignore[no-any-return]
+        return v
 
     def position_at(self, t_s: float) -> Vec3:
         p = self.positions_at(np.array([t_s]))[0]
@@ -126,7 +126,7 @@ class CalibrationTrajectory:
         if dt_s <= 0:
             raise CalibrationError(f"dt_s must be positive, got {dt_s}")
         n = int(math.floor(self.duration_s / dt_s + 1e-9)) + 1
-        t = np.arange(n) * dt_s
+        t = (np.arange(n) * dt_s).astype(np.float64)
         return TrajectorySamples(t, self.positions_at(t))
 
     def peak_speed_cm_s(self) -> float:
@@ -144,7 +144,7 @@ def min_jerk_durations_s(
     if peak_speed_cm_s <= 0:
         raise CalibrationError(f"peak_speed_cm_s must be positive, got {peak_speed_cm_s}")
     lengths = np.linalg.norm(np.diff(np.asarray(waypoints_cm, dtype=np.float64), axis=0), axis=1)
-    return np.maximum(MIN_JERK_PEAK_FACTOR * lengths / peak_speed_cm_s, min_segment_s)  # type: ignore[no-any-return]
+    return np.maximum(MIN_JERK_PEAK_FACTOR * lengths / peak_speed_cm_s, min_segment_s)
 
 
 def _inset(volume: WorkVolume, margin_cm: float) -> tuple[FloatArray, FloatArray]:
@@ -159,7 +159,7 @@ def _stratified_pass(lo: FloatArray, hi: FloatArray, cells: int, rng: np.random.
     """One point in every cell of a cells^3 grid, uniformly placed in the cell's middle 80 %."""
     grid = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     frac = (grid + 0.1 + 0.8 * rng.random(grid.shape)) / cells
-    return lo + frac * (hi - lo)  # type: ignore[no-any-return]
+    return lo + frac * (hi - lo)
 
 
 def _tour(points: FloatArray, start: FloatArray) -> FloatArray:
@@ -187,7 +187,7 @@ def _tour(points: FloatArray, start: FloatArray) -> FloatArray:
                 if new + 1e-9 < old:
                     path[i : k + 1] = path[i : k + 1][::-1].copy()
                     improved = True
-    return path[1:]  # type: ignore[no-any-return]
+    return path[1:]
 
 
 def calibration_trajectory(
@@ -230,7 +230,9 @@ def calibration_trajectory(
     return CalibrationTrajectory(w, min_jerk_durations_s(w, peak_speed_cm_s))
 
 
-def distance_to_path_cm(trajectory: CalibrationTrajectory, points_cm: FloatArray, step_cm: float = 0.25) -> FloatArray:
+def distance_to_path_cm(
+    trajectory: CalibrationTrajectory, points_cm: FloatArray, step_cm: float = 0.25
+) -> FloatArray:
     """Shortest distance [cm] from each point to the trajectory's path (polyline of its segments)."""
     pts = np.atleast_2d(np.asarray(points_cm, dtype=np.float64))
     a = trajectory.waypoints_cm[:-1]
@@ -241,7 +243,7 @@ def distance_to_path_cm(trajectory: CalibrationTrajectory, points_cm: FloatArray
     rel = pts[:, None, :] - a[None, :, :]
     u = np.clip(np.sum(rel * ab[None], axis=2) / len2[None], 0.0, 1.0)
     closest = a[None] + u[..., None] * ab[None]
-    return np.min(np.linalg.norm(pts[:, None, :] - closest, axis=2), axis=1)  # type: ignore[no-any-return]
+    return np.min(np.linalg.norm(pts[:, None, :] - closest, axis=2), axis=1)
 
 
 def validation_points(
@@ -284,7 +286,7 @@ def validation_points(
         j = int(np.argmax(dmin))
         chosen.append(j)
         dmin = np.minimum(dmin, np.linalg.norm(cand - cand[j], axis=1))
-    return cand[chosen]  # type: ignore[no-any-return]
+    return cand[chosen]
 
 
 @dataclass(frozen=True, slots=True)

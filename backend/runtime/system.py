@@ -44,6 +44,7 @@ SIM_HZ = 200.0
 
 @dataclass(frozen=True)
 class ControlState:
+    now_s: float  # the shared clock now, so pages can say how long ago an event was
     running: bool
     estopped: bool
     participant_id: int | None
@@ -291,6 +292,7 @@ class VergenceSystem:
     def control_state(self) -> ControlState:
         cursor = self._cursor
         return ControlState(
+            now_s=self.clock.now(),
             running=cursor is not None,
             estopped=self.supervisor.estopped,
             participant_id=self._control_participant if cursor else None,

@@ -139,7 +139,9 @@
               <inertial pos="0.04236 -1.0663e-05 0.010577" mass="0.084957"
                         fullinertia="2.822e-05 3.082e-05 3.152e-05 -1.91e-08 -2.548e-06 2.3e-09"/>
               <joint name="wrist_angle" class="xm430" axis="0 1 0" range="-1.745329 2.146755"/>
-              <geom name="wrist_servo" class="servo" type="box" size="0.03 0.018 0.017" pos="0.03 0 0"/>
+              <!-- The servos sit above the link axis (the URDF centres of mass are +10 mm in z), so the
+                   gripper can work level 1 cm above the table (the work volume's floor). -->
+              <geom name="wrist_servo" class="servo" type="box" size="0.03 0.018 0.017" pos="0.03 0 0.009"/>
 
               <!-- [U] wrist_rotate joint origin xyz (0.065 0 0), axis x; [T] limits -180..180 deg. -->
               <body name="gripper_link" pos="0.065 0 0" gravcomp="1">
@@ -147,7 +149,7 @@
                 <inertial pos="0.021631 2.516e-07 0.01141" mass="0.072885"
                           fullinertia="1.836e-05 2.537e-05 1.674e-05 0 -4.34e-07 0"/>
                 <joint name="wrist_rotate" class="xl430" axis="1 0 0" range="-3.14158 3.14158"/>
-                <geom name="gripper_servo" class="servo" type="box" size="0.02 0.023 0.017" pos="0.022 0 0.006"/>
+                <geom name="gripper_servo" class="servo" type="box" size="0.02 0.023 0.017" pos="0.022 0 0.011"/>
                 <!-- The calibration marker / gripper centre: [U] ee_arm 0.043 + ee_bar 0.023 +
                      ee_gripper 0.027575 = 0.093575 m along the gripper's x axis, the point of [T]'s
                      home pose M (0.04975 + 0.25 + 0.065 + 0.093575 = 0.458325 m). The site frame is
@@ -159,7 +161,7 @@
                 <body name="gripper_prop_link" pos="0.0485 0 0" gravcomp="1">
                   <inertial pos="0.000846 -1.6817e-06 4.2e-05" mass="0.00434"
                             fullinertia="1.116e-06 5.923e-07 5.743e-07 0 4e-10 3.195e-07"/>
-                  <geom name="gripper_horn" class="servo" type="cylinder" size="0.012 0.004"
+                  <geom name="gripper_horn" class="servo" type="cylinder" size="0.008 0.004"
                         quat="0.70710678 0 0.70710678 0"/>
                 </body>
 
@@ -167,7 +169,7 @@
                 <body name="gripper_bar_link" pos="0.043 0 0" gravcomp="1">
                   <inertial pos="0.009687 8.177e-07 0.004962" mass="0.034199"
                             fullinertia="2.843e-05 7.412e-06 2.86e-05 8e-10 1.389e-06 -6e-10"/>
-                  <geom name="gripper_bar" type="box" size="0.006 0.045 0.012" pos="0.017 0 0"/>
+                  <geom name="gripper_bar" type="box" size="0.006 0.045 0.008" pos="0.017 0 0"/>
 
                   <!-- [U] fingers_link at ee_bar, 0.023 m: both fingers slide along y from there.
                        [U]/[T] finger travel 0.015..0.037 m from the centre (gripper 30..74 mm).
@@ -178,13 +180,13 @@
                     <inertial pos="0.013816 0 0" mass="0.016246"
                               fullinertia="1.551e-06 4.731e-06 3.747e-06 4.56e-07 0 0"/>
                     <joint name="left_finger" class="finger" range="0.015 0.037"/>
-                    <geom name="left_pad" class="finger" type="box" size="0.0225 0.004 0.011" pos="0.0225 -0.005 0"/>
+                    <geom name="left_pad" class="finger" type="box" size="0.0225 0.004 0.008" pos="0.0225 -0.005 0"/>
                   </body>
                   <body name="right_finger_link" pos="0.023 0 0" gravcomp="1">
                     <inertial pos="0.013816 0 0" mass="0.016246"
                               fullinertia="1.551e-06 4.731e-06 3.747e-06 -4.56e-07 0 0"/>
                     <joint name="right_finger" class="finger" range="-0.037 -0.015"/>
-                    <geom name="right_pad" class="finger" type="box" size="0.0225 0.004 0.011" pos="0.0225 0.005 0"/>
+                    <geom name="right_pad" class="finger" type="box" size="0.0225 0.004 0.008" pos="0.0225 0.005 0"/>
                   </body>
                 </body>
               </body>

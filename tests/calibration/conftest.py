@@ -26,7 +26,14 @@ def params() -> SynthParams:
 
 @pytest.fixture(scope="session")
 def recording(trajectory: CalibrationTrajectory, params: SynthParams) -> SynthRecording:
-    return simulate(params, trajectory.positions_at, trajectory.duration_s, np.random.default_rng(5), marker_lag_s=0.1, marker_jitter_s=0.003)
+    return simulate(
+        params,
+        trajectory.positions_at,
+        trajectory.duration_s,
+        np.random.default_rng(5),
+        marker_lag_s=0.1,
+        marker_jitter_s=0.003,
+    )
 
 
 @pytest.fixture(scope="session")
@@ -38,7 +45,9 @@ def rows(recording: SynthRecording):  # type: ignore[no-untyped-def]
 def validation(trajectory: CalibrationTrajectory, params: SynthParams):  # type: ignore[no-untyped-def]
     pts = validation_points(DEFAULT_WORK_VOLUME, 9, 3, trajectory=trajectory)
     plan = validation_plan(pts, tuple(trajectory.waypoints_cm[-1]), t0_s=200.0)
-    rec = simulate(params, plan.trajectory.positions_at, plan.trajectory.duration_s, np.random.default_rng(9), t0_s=200.0)
+    rec = simulate(
+        params, plan.trajectory.positions_at, plan.trajectory.duration_s, np.random.default_rng(9), t0_s=200.0
+    )
     return rec, plan
 
 

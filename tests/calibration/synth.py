@@ -39,11 +39,19 @@ class SynthParams:
     @staticmethod
     def sample(rng: np.random.Generator, **overrides: float) -> SynthParams:
         p = SynthParams(
-            head_cm=(float(rng.normal(0, 1.5)), float(75 + rng.normal(0, 2.0)), float(25 + rng.normal(0, 1.5))),
+            head_cm=(
+                float(rng.normal(0, 1.5)),
+                float(75 + rng.normal(0, 2.0)),
+                float(25 + rng.normal(0, 1.5)),
+            ),
             ipd_cm=float(rng.uniform(5.8, 6.9)),
             eye_radius_cm=float(rng.uniform(1.0, 1.25)),
             focal_px=float(rng.uniform(550, 750)),
-            cam_offset_cm=(float(rng.normal(0, 0.3)), float(-3.5 + rng.normal(0, 0.3)), float(-3.0 + rng.normal(0, 0.3))),
+            cam_offset_cm=(
+                float(rng.normal(0, 0.3)),
+                float(-3.5 + rng.normal(0, 0.3)),
+                float(-3.0 + rng.normal(0, 0.3)),
+            ),
             cam_roll_rad=(float(rng.normal(0, 0.1)), float(rng.normal(0, 0.1))),
         )
         return replace(p, **overrides)  # type: ignore[arg-type]
@@ -107,7 +115,9 @@ def simulate(
         tb = t0_s + rng.uniform(0.5, 2 * params.blink_interval_s)
         while tb < t[-1]:
             closed = (t >= tb) & (t < tb + params.blink_s)
-            lid = ((t >= tb - 0.05) & (t < tb)) | ((t >= tb + params.blink_s) & (t < tb + params.blink_s + 0.06))
+            lid = ((t >= tb - 0.05) & (t < tb)) | (
+                (t >= tb + params.blink_s) & (t < tb + params.blink_s + 0.06)
+            )
             left[closed] = np.nan
             right[closed] = np.nan
             left[lid, 1] += rng.uniform(1.5, 4.0)
@@ -120,7 +130,11 @@ def simulate(
     mn = int(duration_s * marker_rate_hz)
     mt_true = t0_s + np.arange(mn) / marker_rate_hz
     mx = pos(mt_true - t0_s)  # type: ignore[operator]
-    mt = mt_true + marker_lag_s + rng.normal(0, marker_jitter_s, mn) if marker_jitter_s > 0 else mt_true + marker_lag_s
+    mt = (
+        mt_true + marker_lag_s + rng.normal(0, marker_jitter_s, mn)
+        if marker_jitter_s > 0
+        else mt_true + marker_lag_s
+    )
     return SynthRecording(t, left, right, gaze, mt, mx)
 
 

@@ -26,7 +26,14 @@ def _write_train(path: Path, rows, n: int | None = None) -> None:  # type: ignor
         w = csv.writer(fh)
         w.writerow(TRAIN_COLUMNS)
         for i in range(k):
-            w.writerow([_cell(rows.t_s[i]), *map(_cell, rows.left_xy_px[i]), *map(_cell, rows.right_xy_px[i]), *map(_cell, rows.target_xyz_cm[i])])
+            w.writerow(
+                [
+                    _cell(rows.t_s[i]),
+                    *map(_cell, rows.left_xy_px[i]),
+                    *map(_cell, rows.right_xy_px[i]),
+                    *map(_cell, rows.target_xyz_cm[i]),
+                ]
+            )
 
 
 def _write_input(path: Path, t, left, right) -> None:  # type: ignore[no-untyped-def]
@@ -74,7 +81,14 @@ def test_fit_and_predict_functions(files, method: str) -> None:  # type: ignore[
 
 def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run([sys.executable, "-m", "backend.calibration.cli", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "backend.calibration.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=300,
+    )
 
 
 def test_subprocess_round_trip(files) -> None:  # type: ignore[no-untyped-def]
@@ -121,7 +135,11 @@ def test_bad_train_files(tmp_path: Path, content: str, match: str) -> None:
 
 
 def test_too_few_valid_rows_is_a_calibration_error(tmp_path: Path) -> None:
-    lines = [HEADER] + [f"{i / 120:.5f},,,3,4,5,6,7" for i in range(200)] + [f"{(200 + i) / 120:.5f},1,2,3,4,5,6,7" for i in range(10)]
+    lines = (
+        [HEADER]
+        + [f"{i / 120:.5f},,,3,4,5,6,7" for i in range(200)]
+        + [f"{(200 + i) / 120:.5f},1,2,3,4,5,6,7" for i in range(10)]
+    )
     train = _bad(tmp_path, "few.csv", "\n".join(lines) + "\n")
     with pytest.raises(CalibrationError, match="only 10 of 210 rows have both pupils"):
         cli.run_fit(str(train), str(tmp_path / "m"), "gp", quiet=True)
@@ -139,14 +157,18 @@ def test_exit_codes_and_messages_in_a_subprocess(tmp_path: Path, files) -> None:
     assert r.returncode == 2 and "file not found" in r.stderr
     # A corrupt model file.
     (tmp_path / "corrupt.model").write_bytes(b"PK\x03\x04 not really")
-    r = _run("predict", str(tmp_path / "corrupt.model"), str(inp), "--out", str(tmp_path / "o.csv"), cwd=tmp_path)
+    r = _run(
+        "predict", str(tmp_path / "corrupt.model"), str(inp), "--out", str(tmp_path / "o.csv"), cwd=tmp_path
+    )
     assert r.returncode == 1 and "corrupt" in r.stderr
     assert not (tmp_path / "o.csv").exists()
     # Predict input with a bad cell: no partial output.
     model = d / "model.poly"
     if not model.exists():
         cli.run_fit(str(files[1]), str(model), "poly", quiet=True)
-    badin = _bad(tmp_path, "in.csv", "t_s,left_x_px,left_y_px,right_x_px,right_y_px\n0,1,2,3,4\n0.1,1,2,3,four\n")
+    badin = _bad(
+        tmp_path, "in.csv", "t_s,left_x_px,left_y_px,right_x_px,right_y_px\n0,1,2,3,4\n0.1,1,2,3,four\n"
+    )
     r = _run("predict", str(model), str(badin), "--out", str(tmp_path / "o.csv"), cwd=tmp_path)
     assert r.returncode == 2 and "line 3" in r.stderr and "right_y_px" in r.stderr
     assert not (tmp_path / "o.csv").exists() and not list(tmp_path.glob(".*.tmp"))

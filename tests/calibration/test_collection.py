@@ -39,7 +39,9 @@ def test_rate_limit_one_point_per_100ms() -> None:
     assert res.progress.n_accepted == len(res.points)
     assert res.progress.rejected["rate_limit"] == len(t) - len(res.points)
     # Marker linear in time: interpolation is exact.
-    np.testing.assert_allclose(res.points.target_xyz_cm, np.column_stack([res.points.t_s, 2 * res.points.t_s, 3 * res.points.t_s]))
+    np.testing.assert_allclose(
+        res.points.target_xyz_cm, np.column_stack([res.points.t_s, 2 * res.points.t_s, 3 * res.points.t_s])
+    )
 
 
 def test_lag_shifts_the_paired_marker_time() -> None:
@@ -57,7 +59,9 @@ def test_blink_edges_dropped_both_sides() -> None:
     r = res.reasons
     assert np.all(r[100:110] == Reason.PUPIL_INVALID)
     t_inv = t[100:110]
-    near = np.array([np.min(np.abs(t_inv - ti)) <= 0.1 for ti in t]) & ~np.isin(np.arange(len(t)), np.arange(100, 110))
+    near = np.array([np.min(np.abs(t_inv - ti)) <= 0.1 for ti in t]) & ~np.isin(
+        np.arange(len(t)), np.arange(100, 110)
+    )
     assert np.all(r[near] == Reason.BLINK_EDGE)
     assert np.all(r[~near & ~np.isin(np.arange(len(t)), np.arange(100, 110))] == Reason.ACCEPTED)
 
@@ -66,7 +70,9 @@ def test_saccade_and_glint_dropped() -> None:
     t, left, right = _steady()
     left[50] += (20.0, 0.0)  # a glint taken for the pupil: one-frame jump
     mt, mx = _marker()
-    res = collect_points(t, left, right, mt, mx, CollectionConfig(min_interval_s=0.0, saccade_speed_px_s=200.0))
+    res = collect_points(
+        t, left, right, mt, mx, CollectionConfig(min_interval_s=0.0, saccade_speed_px_s=200.0)
+    )
     assert set(np.flatnonzero(res.reasons == Reason.SACCADE)) == {49, 50, 51}
 
 
@@ -93,7 +99,11 @@ def _as_samples(rec: SynthRecording) -> tuple[list[BinocularSample], list[Marker
     eye = []
     for i, t in enumerate(rec.t_s):
         lo = PupilObs(*rec.left_xy_px[i], True) if np.all(np.isfinite(rec.left_xy_px[i])) else PupilObs.lost()
-        ro = PupilObs(*rec.right_xy_px[i], True) if np.all(np.isfinite(rec.right_xy_px[i])) else PupilObs.lost()
+        ro = (
+            PupilObs(*rec.right_xy_px[i], True)
+            if np.all(np.isfinite(rec.right_xy_px[i]))
+            else PupilObs.lost()
+        )
         eye.append(BinocularSample(float(t), lo, ro))
     order = np.argsort(rec.marker_t_s)
     mk = [MarkerSample(float(rec.marker_t_s[i]), Vec3(*map(float, rec.marker_xyz_cm[i]))) for i in order]
@@ -141,7 +151,12 @@ def test_incremental_collector_equals_offline(recording: SynthRecording) -> None
 def test_incremental_collector_waits_for_the_marker() -> None:
     col = CalibrationCollector(CollectionConfig(), lag_s=0.3)
     t, left, right = _steady()
-    col.add_eye([BinocularSample(float(t[i]), PupilObs(*left[i], True), PupilObs(*right[i], True)) for i in range(len(t))])
+    col.add_eye(
+        [
+            BinocularSample(float(t[i]), PupilObs(*left[i], True), PupilObs(*right[i], True))
+            for i in range(len(t))
+        ]
+    )
     assert col.progress().n_seen == 0  # no marker yet: nothing decided
     col.add_marker([MarkerSample(float(x), Vec3(x, 0.0, 0.0)) for x in np.arange(0.0, 3.0, 0.01)])
     assert col.progress().n_accepted > 0

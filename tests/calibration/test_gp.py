@@ -37,7 +37,10 @@ def test_lml_gradient_matches_central_differences(nu: float) -> None:
     for k in range(theta.size):
         e = np.zeros_like(theta)
         e[k] = h
-        num[k] = (log_marginal_likelihood(theta + e, x, y, nu, prior)[0] - log_marginal_likelihood(theta - e, x, y, nu, prior)[0]) / (2 * h)
+        num[k] = (
+            log_marginal_likelihood(theta + e, x, y, nu, prior)[0]
+            - log_marginal_likelihood(theta - e, x, y, nu, prior)[0]
+        ) / (2 * h)
     np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-6)
 
 
@@ -45,7 +48,9 @@ def test_lml_gradient_matches_central_differences(nu: float) -> None:
 def test_exact_gp_matches_scikit_learn(nu: float) -> None:
     x, y = _data(150)
     hp = GPHyperparameters(np.array([1.1, 0.8, 2.5, 3.0]), 1.2, 0.1, nu)
-    kern = ConstantKernel(hp.amplitude_sd**2, "fixed") * Matern(hp.length_scales, "fixed", nu=nu) + WhiteKernel(hp.noise_sd**2, "fixed")
+    kern = ConstantKernel(hp.amplitude_sd**2, "fixed") * Matern(
+        hp.length_scales, "fixed", nu=nu
+    ) + WhiteKernel(hp.noise_sd**2, "fixed")
     sk = GaussianProcessRegressor(kern, alpha=0.0, optimizer=None).fit(x, y)
     ours = ExactGP(x, y, hp)
     xs = np.random.default_rng(1).normal(size=(60, 4))
@@ -85,7 +90,14 @@ def test_low_rank_predictor_close_to_exact() -> None:
     xs = np.random.default_rng(2).normal(size=(200, 4)) * 0.8
     m, s = gp.predict(xs)
     m2, s2 = lr.predict(xs)
-    print("low-rank size", lr.z.shape[0], "max |dmean|", np.max(np.abs(m - m2)), "max |dsd|", np.max(np.abs(s - s2)))
+    print(
+        "low-rank size",
+        lr.z.shape[0],
+        "max |dmean|",
+        np.max(np.abs(m - m2)),
+        "max |dsd|",
+        np.max(np.abs(s - s2)),
+    )
     assert np.max(np.abs(m - m2)) < 0.1 * hp.noise_sd
     assert np.max(np.abs(s - s2)) < 0.05 * hp.noise_sd
     st = StackedPredictor([lr, lr])

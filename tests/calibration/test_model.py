@@ -27,7 +27,9 @@ from .synth import SynthRecording
 
 
 def _sample(left: np.ndarray, right: np.ndarray, t: float = 1.0) -> BinocularSample:
-    return BinocularSample(t, PupilObs(float(left[0]), float(left[1]), True), PupilObs(float(right[0]), float(right[1]), True))
+    return BinocularSample(
+        t, PupilObs(float(left[0]), float(left[1]), True), PupilObs(float(right[0]), float(right[1]), True)
+    )
 
 
 def test_models_follow_the_protocol(gp_model: GPCalibration, poly_model: PolynomialCalibration) -> None:
@@ -35,7 +37,9 @@ def test_models_follow_the_protocol(gp_model: GPCalibration, poly_model: Polynom
     assert isinstance(poly_model, CalibrationModel) and poly_model.method == "poly"
 
 
-def test_gp_accuracy_on_off_path_fixations(gp_model: GPCalibration, poly_model: PolynomialCalibration, validation) -> None:  # type: ignore[no-untyped-def]
+def test_gp_accuracy_on_off_path_fixations(
+    gp_model: GPCalibration, poly_model: PolynomialCalibration, validation
+) -> None:  # type: ignore[no-untyped-def]
     from backend.calibration.evaluation import evaluate_fixations
 
     rec, plan = validation
@@ -79,12 +83,16 @@ def test_live_low_rank_path_close_to_exact(gp_model: GPCalibration, validation) 
     lr_m, lr_s = gp_model.predict(rec.left_xy_px[ok], rec.right_xy_px[ok], exact=False)
     dm = np.linalg.norm(exact_m - lr_m, axis=1)
     ds = np.abs(exact_s - lr_s)
-    print(f"low-rank vs exact off the path: mean diff median {np.median(dm):.4f} p99 {np.percentile(dm, 99):.4f} cm, sd diff p99 {np.percentile(ds, 99):.4f} cm")
+    print(
+        f"low-rank vs exact off the path: mean diff median {np.median(dm):.4f} p99 {np.percentile(dm, 99):.4f} cm, sd diff p99 {np.percentile(ds, 99):.4f} cm"
+    )
     assert np.percentile(dm, 99) < 0.1
     assert np.percentile(ds, 99) < 0.05
 
 
-def test_round_trip_bytes(gp_model: GPCalibration, poly_model: PolynomialCalibration, recording: SynthRecording) -> None:
+def test_round_trip_bytes(
+    gp_model: GPCalibration, poly_model: PolynomialCalibration, recording: SynthRecording
+) -> None:
     left, right = recording.left_xy_px[:200], recording.right_xy_px[:200]
     for model in (gp_model, poly_model):
         data = model.to_bytes()
@@ -104,8 +112,15 @@ def test_round_trip_bytes(gp_model: GPCalibration, poly_model: PolynomialCalibra
         np.testing.assert_allclose(g1.xyz_cm, g2.xyz_cm, atol=1e-9)
 
 
-def test_poly_predict_one_reports_the_residual_sd(poly_model: PolynomialCalibration, recording: SynthRecording) -> None:
-    i = int(np.flatnonzero(np.all(np.isfinite(recording.left_xy_px), axis=1) & np.all(np.isfinite(recording.right_xy_px), axis=1))[0])
+def test_poly_predict_one_reports_the_residual_sd(
+    poly_model: PolynomialCalibration, recording: SynthRecording
+) -> None:
+    i = int(
+        np.flatnonzero(
+            np.all(np.isfinite(recording.left_xy_px), axis=1)
+            & np.all(np.isfinite(recording.right_xy_px), axis=1)
+        )[0]
+    )
     g = poly_model.predict_one(_sample(recording.left_xy_px[i], recording.right_xy_px[i]))
     assert g is not None and all(math.isfinite(v) and v > 0 for v in g.sd_cm)
     _, sd = poly_model.predict(recording.left_xy_px[:5], recording.right_xy_px[:5])
@@ -136,7 +151,9 @@ def _npz(meta: dict, arrays: dict) -> bytes:  # type: ignore[type-arg]
         ("unknown-method", "unknown calibration method"),
     ],
 )
-def test_corrupt_or_foreign_files_raise_calibration_error(gp_model: GPCalibration, payload: object, match: str) -> None:
+def test_corrupt_or_foreign_files_raise_calibration_error(
+    gp_model: GPCalibration, payload: object, match: str
+) -> None:
     good = gp_model.to_bytes()
     meta, arrays = storage.unpack(good)
     if payload == "truncate":
@@ -155,7 +172,11 @@ def test_corrupt_or_foreign_files_raise_calibration_error(gp_model: GPCalibratio
         data = _npz(meta, {**arrays, "coef": np.zeros((15, 2))})
     elif payload == "object-array":
         buf = io.BytesIO()
-        np.savez(buf, **{"meta.json": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}, **{**arrays, "coef": np.array([{"x": 1}], dtype=object)})
+        np.savez(
+            buf,
+            **{"meta.json": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)},
+            **{**arrays, "coef": np.array([{"x": 1}], dtype=object)},
+        )
         data = buf.getvalue()
     elif payload == "nan-array":
         bad = arrays["coef"].copy()
@@ -183,7 +204,9 @@ def test_too_few_valid_rows_raise(rows: CalibrationData) -> None:
     data = CalibrationData(rows.t_s, left, rows.right_xy_px, rows.target_xyz_cm)
     with pytest.raises(CalibrationError, match="both pupils"):
         fit_calibration(data, "gp")
-    short = CalibrationData(rows.t_s[:300], rows.left_xy_px[:300], rows.right_xy_px[:300], rows.target_xyz_cm[:300])
+    short = CalibrationData(
+        rows.t_s[:300], rows.left_xy_px[:300], rows.right_xy_px[:300], rows.target_xyz_cm[:300]
+    )
     with pytest.raises(CalibrationError, match="calibration points"):
         fit_calibration(short, "gp")
     with pytest.raises(CalibrationError, match="unknown calibration method"):
@@ -204,7 +227,9 @@ def test_outliers_are_rejected_by_residual(rows: CalibrationData) -> None:
     target[bad] += 15.0  # gross outliers in the training targets
     corrupted = CalibrationPoints(points.t_s, points.left_xy_px, points.right_xy_px, target)
     robust = fit_points(corrupted, "gp", rng=np.random.default_rng(0))
-    plain = fit_points(corrupted, "gp", options=FitOptions(reject_outliers=False), rng=np.random.default_rng(0))
+    plain = fit_points(
+        corrupted, "gp", options=FitOptions(reject_outliers=False), rng=np.random.default_rng(0)
+    )
     clean = fit_points(points, "gp", rng=np.random.default_rng(0))
     assert robust.info["n_outliers"] >= len(bad)
     probe_l, probe_r = points.left_xy_px[1::25], points.right_xy_px[1::25]
@@ -222,7 +247,9 @@ def test_exact_gp_path_matches_scikit_learn(gp_model: GPCalibration) -> None:
     zs = gp_model.gps[0].x[::7] + 0.05
     for gp in gp_model.gps:
         hp = gp.hp
-        kern = ConstantKernel(hp.amplitude_sd**2, "fixed") * Matern(hp.length_scales, "fixed", nu=hp.nu) + WhiteKernel(hp.noise_sd**2, "fixed")
+        kern = ConstantKernel(hp.amplitude_sd**2, "fixed") * Matern(
+            hp.length_scales, "fixed", nu=hp.nu
+        ) + WhiteKernel(hp.noise_sd**2, "fixed")
         sk = GaussianProcessRegressor(kern, alpha=0.0, optimizer=None).fit(gp.x, gp.y)
         m_sk, s_sk = sk.predict(zs, return_std=True)
         m, s = gp.predict(zs)

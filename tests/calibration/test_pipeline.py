@@ -21,7 +21,10 @@ def _samples(t, left, right):  # type: ignore[no-untyped-def]
 def test_fit_and_evaluate_report_is_strict_json_and_plots_render(recording, validation) -> None:  # type: ignore[no-untyped-def]
     rec, plan = validation
     order = np.argsort(recording.marker_t_s)
-    markers = [MarkerSample(float(recording.marker_t_s[i]), Vec3(*map(float, recording.marker_xyz_cm[i]))) for i in order]
+    markers = [
+        MarkerSample(float(recording.marker_t_s[i]), Vec3(*map(float, recording.marker_xyz_cm[i])))
+        for i in order
+    ]
     rec_all = CalibrationRecording(
         eye=_samples(recording.t_s, recording.left_xy_px, recording.right_xy_px),
         marker=markers,
