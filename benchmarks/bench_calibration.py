@@ -363,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:52s} mean {mean_us:7.1f} us  p50 {p50_us:7.1f} us  p99 {p99_us:7.1f} us")
     s0 = sessions[0]
     ok = np.all(np.isfinite(s0.val_left), axis=1) & np.all(np.isfinite(s0.val_right), axis=1)
-    em, es = model.predict(s0.val_left[ok], s0.val_right[ok])
+    em, es = model.predict(s0.val_left[ok], s0.val_right[ok], exact=True)
     lm, ls = model.predict(s0.val_left[ok], s0.val_right[ok], exact=False)
     dm = np.linalg.norm(em - lm, axis=1)
     ds = np.max(np.abs(es - ls), axis=1)

@@ -308,5 +308,56 @@ def evaluate_fixations(
     )
 
 
+def evaluate_fixations_recentred(
+    model: Any,
+    t_s: FloatArray,
+    left_xy_px: FloatArray,
+    right_xy_px: FloatArray,
+    windows: Sequence[FixationWindow],
+    *,
+    config: CollectionConfig | None = None,
+) -> FixationEvaluation:
+    """Like ``evaluate_fixations``, but each fixation is predicted after re-centring the
+    model on the *previous* fixation (its known target and clean samples; ``model.
+    Recentred``): a drift check as the arm's known positions allow it. The first
+    fixation has no predecessor and is reported as missing."""
+    from backend.calibration.model import Recentred, estimate_pupil_offset
+
+    t = np.asarray(t_s, dtype=np.float64)
+    left = np.asarray(left_xy_px, dtype=np.float64)
+    right = np.asarray(right_xy_px, dtype=np.float64)
+    rows = []
+    for i in range(1, len(windows)):
+        prev = windows[i - 1]
+        sel = (t >= prev.start_s) & (t <= prev.end_s)
+        try:
+            off = estimate_pupil_offset(model, left[sel], right[sel], np.array(prev.target_xyz_cm))
+        except CalibrationError:
+            off = np.zeros(2)
+        rows.append(evaluate_fixations(Recentred(model, off), t, left, right, [windows[i]], config=config))
+    k = len(windows)
+    true = np.array([tuple(w.target_xyz_cm) for w in windows], dtype=np.float64).reshape(k, 3)
+    pred = np.full((k, 3), np.nan)
+    counts = np.zeros(k, dtype=np.int64)
+    sdw = np.full((k, 3), np.nan)
+    have_sd = False
+    for i, r in enumerate(rows, start=1):
+        pred[i] = r.predicted_cm[0]
+        counts[i] = r.n_samples[0]
+        if r.sd_cm is not None:
+            have_sd = True
+            sdw[i] = r.sd_cm[0]
+    err = np.linalg.norm(pred - true, axis=1)
+    return FixationEvaluation(
+        str(getattr(model, "method", "?")),
+        ErrorSummary.of(true, pred),
+        true,
+        pred,
+        sdw if have_sd else None,
+        counts,
+        err,
+    )
+
+
 # The name the console's fit pipeline uses.
 evaluate_validation = evaluate_fixations

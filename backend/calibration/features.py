@@ -10,7 +10,9 @@
     image position maps to that eye's direction of gaze through a smooth nonlinear map
     (the pupil lies on a sphere seen obliquely by its camera); products of one eye's
     coordinates with the other's have no physical meaning and only add variance;
-  - ``quadratic``: [1, z, all products of z]: the full second-order polynomial.
+  - ``quadratic``: [1, z, all products of z]: the full second-order polynomial;
+  - ``quadratic_hv``: the same without the products involving vertical vergence (the
+    two eyes look at the same height; that feature is mostly noise and head roll).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from backend.errors import CalibrationError
 
 FloatArray = NDArray[np.float64]
 
-BASIS_NAMES = ("linear", "per_eye", "quadratic")
+BASIS_NAMES = ("linear", "per_eye", "quadratic", "quadratic_hv")
 
 
 def _quad_terms(a: FloatArray) -> FloatArray:
@@ -63,6 +65,8 @@ class FeatureMap:
             return np.hstack([one, zz, lq, rq])
         if basis == "quadratic":
             return np.hstack([one, zz, _quad_terms(zz)])
+        if basis == "quadratic_hv":
+            return np.hstack([one, zz, _quad_terms(zz[:, :3])])
         raise CalibrationError(f"unknown mean basis {basis!r}; use one of {', '.join(BASIS_NAMES)}")
 
     def to_arrays(self) -> dict[str, FloatArray]:

@@ -172,7 +172,7 @@ def _projective_residual_cm(eye: FloatArray, q_basis: FloatArray, targets: Float
         return np.full(targets.size, 1e3)
     t = tr.forward(targets)
     res = (t - q_basis @ (q_basis.T @ t)) * tr.cm_weights(t)
-    return res.ravel()  # type: ignore[no-any-return]
+    return res.ravel()
 
 
 def estimate_viewpoint(
@@ -226,7 +226,9 @@ def estimate_viewpoint(
     best: tuple[float, FloatArray] | None = None
     for _, e0 in candidates[:1]:
         try:
-            sol = least_squares(_projective_residual_cm, e0, args=(q_basis, targets), x_scale=spread, max_nfev=80)
+            sol = least_squares(
+                _projective_residual_cm, e0, args=(q_basis, targets), x_scale=spread, max_nfev=80
+            )
         except (ValueError, np.linalg.LinAlgError):
             continue
         cost = float(sol.fun @ sol.fun)

@@ -300,6 +300,14 @@ class ExactGP:
             -0.5 * float(self.y @ self.alpha) - float(np.sum(np.log(np.diag(self.chol)))) - 0.5 * n * _LOG_2PI
         )
 
+    def predict_mean(self, xs: FloatArray, chunk: int = 8192) -> FloatArray:
+        """Posterior mean only (O(n) per row)."""
+        xs = np.atleast_2d(np.asarray(xs, dtype=np.float64))
+        out = np.empty(xs.shape[0])
+        for a in range(0, xs.shape[0], chunk):
+            out[a : a + chunk] = kernel_matrix(xs[a : a + chunk], self.x, self.hp) @ self.alpha
+        return out
+
     def predict(self, xs: FloatArray, chunk: int = 4096) -> tuple[FloatArray, FloatArray]:
         """Mean and sd (noise included) at the rows of ``xs``; R&W Alg. 2.1."""
         xs = np.atleast_2d(np.asarray(xs, dtype=np.float64))
@@ -372,9 +380,9 @@ class LowRankPredictor:
         lm = sla.cholesky(kmm, lower=True, check_finite=False)
         a = sla.cho_solve((lm, True), kmx, check_finite=False)  # K_mm^-1 K_mX (m, n)
         w = a @ gp.alpha
-        kinv_at = sla.cho_solve((gp.chol, True), a.T, check_finite=False)  # (n, m)
-        q = a @ kinv_at
-        q = 0.5 * (q + q.T)
+        # Q = A K^-1 A^T = V^T V with V = L^-1 A^T: one triangular solve, half a cho_solve.
+        v_a = sla.solve_triangular(gp.chol, a.T, lower=True, check_finite=False)  # (n, m)
+        q = v_a.T @ v_a
         # Nystrom residual on the candidates: diag(K) - diag(K_cm K_mm^-1 K_mc).
         kcm = kc[:, piv]
         v = sla.solve_triangular(lm, kcm.T, lower=True, check_finite=False)

@@ -40,6 +40,7 @@ from backend.calibration.collection import (
     pupil_speed_px_s,
     smooth_pupils,
 )
+from backend.calibration.drift import estimate_head_drift, pupil_shift_jacobian
 from backend.calibration.features import BASIS_NAMES, FeatureMap
 from backend.calibration.geometry import (
     OutputTransform,
@@ -60,7 +61,7 @@ from backend.calibration.gp import (
 from backend.calibration.robust import inlier_mask
 from backend.calibration.sync import estimate_column_lags, estimate_lag
 from backend.errors import CalibrationError
-from backend.types import BinocularSample, GazePoint, Vec3
+from backend.types import BinocularSample, GazePoint, PupilObs, Vec3
 
 FloatArray = NDArray[np.float64]
 ProgressCallback = Callable[[str, float], None]
@@ -128,6 +129,14 @@ class FitOptions:
     collection: CollectionConfig | None = None
     # Input denoising of the chosen points (``collection.smooth_pupils``) [s]; 0: off.
     smooth_half_window_s: float = 0.05
+    # Head drift during the calibration (``backend.calibration.drift``): the time scale [s]
+    # of the common pupil shift that is estimated and removed (0: off), the refits, and
+    # which head position the model predicts for: "mean" (the calibration's average) or
+    # "end" (its last seconds; measured worse: the estimate is noisy at the edge, 2.16 vs
+    # 1.91 cm off-path with drift).
+    head_drift_bandwidth_s: float = 5.0
+    drift_iterations: int = 2
+    drift_reference: str = "mean"
     # Pair the projective coordinates with one lag each (``sync.estimate_column_lags``).
     per_coordinate_lag: bool = True
 
@@ -186,6 +195,7 @@ class _GPParts:
     hps: tuple[GPHyperparameters, ...] | None  # None: no GP, the mean only
     resid_sd: FloatArray  # (3,) model-coordinate rms residual, the sd when there is no GP
     cover: FloatArray | None = None  # (c, 4) inputs where the live path must match the exact one
+    input_offset_px: FloatArray | None = None  # (2,) subtracted from both pupils (head drift reference)
 
 
 class GPCalibration:
@@ -217,6 +227,12 @@ class GPCalibration:
         self._l_mean, self._l_inv = f.left.mean.copy(), 1.0 / f.left.scale
         self._r_mean, self._r_inv = f.right.mean.copy(), 1.0 / f.right.scale
         self._coef_t = np.ascontiguousarray(parts.coef.T)
+        self._offset = (
+            np.zeros(2)
+            if parts.input_offset_px is None
+            else np.asarray(parts.input_offset_px, dtype=np.float64)
+        )
+        self._offset_xy = (float(self._offset[0]), float(self._offset[1]))
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -241,13 +257,18 @@ class GPCalibration:
 
     # -- prediction ------------------------------------------------------------------------
     def predict(
-        self, left_xy_px: FloatArray, right_xy_px: FloatArray, *, exact: bool = True
+        self, left_xy_px: FloatArray, right_xy_px: FloatArray, *, exact: bool | None = None
     ) -> tuple[FloatArray, FloatArray]:
-        """Mean and sd (n, 3) [cm]; NaN rows where a pupil is missing. ``exact`` uses the
-        exact posterior (O(n) per sample for the mean, O(n^2) for the variance), else the
-        low-rank one that ``predict_one`` uses."""
-        left = np.atleast_2d(np.asarray(left_xy_px, dtype=np.float64))
-        right = np.atleast_2d(np.asarray(right_xy_px, dtype=np.float64))
+        """Mean and sd (n, 3) [cm]; NaN rows where a pupil is missing.
+
+        ``exact=None`` (files, evaluation): the exact posterior mean (O(n) per row) with the
+        low-rank sd (O(m^2) per row; the exact sd costs O(n^2) per row, minutes for a long
+        file, and differs by < 0.01 cm at the 99th percentile in the benchmark).
+        ``exact=True``: exact mean and sd. ``exact=False``: the live path's low-rank mean
+        and sd (what ``predict_one`` returns).
+        """
+        left = np.atleast_2d(np.asarray(left_xy_px, dtype=np.float64)) - self._offset
+        right = np.atleast_2d(np.asarray(right_xy_px, dtype=np.float64)) - self._offset
         n = left.shape[0]
         mean = np.full((n, 3), np.nan)
         sd = np.full((n, 3), np.nan)
@@ -260,8 +281,11 @@ class GPCalibration:
         sd_t = np.broadcast_to(self._p.resid_sd, t.shape).copy()
         if self.gps:
             for j in range(3):
-                if exact:
+                if exact is True:
                     m, s = self.gps[j].predict(z)
+                elif exact is None:
+                    m = self.gps[j].predict_mean(z)
+                    _, s = self.low_rank[j].predict(z)
                 else:
                     m, s = self.low_rank[j].predict(z)
                 t[:, j] += m
@@ -274,7 +298,9 @@ class GPCalibration:
         """Live path: the low-rank posterior, tens of microseconds per sample."""
         if not sample.both_valid:
             return None
-        lx, ly, rx, ry = sample.left.x_px, sample.left.y_px, sample.right.x_px, sample.right.y_px
+        ox, oy = self._offset_xy
+        lx, ly = sample.left.x_px - ox, sample.left.y_px - oy
+        rx, ry = sample.right.x_px - ox, sample.right.y_px - oy
         if not (math.isfinite(lx) and math.isfinite(ly) and math.isfinite(rx) and math.isfinite(ry)):
             return None
         # Plain floats for the tiny feature vector: cheaper than a dozen NumPy calls.
@@ -286,6 +312,8 @@ class GPCalibration:
         basis = self._p.basis
         if basis == "linear":
             row = [1.0, z0, z1, z2, z3]
+        elif basis == "quadratic_hv":
+            row = [1.0, z0, z1, z2, z3, z0 * z0, z0 * z1, z0 * z2, z1 * z1, z1 * z2, z2 * z2]
         elif basis == "quadratic":
             row = [
                 1.0,
@@ -348,6 +376,8 @@ class GPCalibration:
         }
         if p.cover is not None:
             arrays["cover"] = p.cover
+        if p.input_offset_px is not None:
+            arrays["input_offset_px"] = p.input_offset_px
         meta = {
             "method": GP_METHOD,
             "basis": p.basis,
@@ -392,7 +422,10 @@ class GPCalibration:
             lr = meta.get("low_rank", {})
             info = meta.get("info", {})
             cover = storage.require(arrays, "cover", (None, 4)) if "cover" in arrays else None
-            parts = _GPParts(features, basis, transform, coef, z_train, residual, hps, resid_sd, cover)
+            offset = storage.require(arrays, "input_offset_px", (2,)) if "input_offset_px" in arrays else None
+            parts = _GPParts(
+                features, basis, transform, coef, z_train, residual, hps, resid_sd, cover, offset
+            )
             expected_cols = features.design(basis, np.zeros((1, 2)), np.zeros((1, 2))).shape[1]
             if coef.shape[0] != expected_cols:
                 raise CalibrationError("the calibration file's mean coefficients do not match its basis")
@@ -408,6 +441,89 @@ class GPCalibration:
             raise CalibrationError(
                 f"the calibration file's metadata is incomplete or corrupt ({exc!r}); fit a new one"
             ) from exc
+
+
+class Recentred:
+    """A calibration with a head-drift correction: both pupils shifted by ``offset_px``.
+
+    Pupil-only tracking cannot tell a head translation from an eye rotation: a translation
+    of 0.1 mm moves *both* pupils by about 1 px in the image, which the calibration reads
+    as 0.5 deg of gaze (STACK-NOTES; ``sim/PARTICIPANT.md``). A fixation on a known point
+    (the arm holds the marker or gripper still; the system knows where) measures the
+    common shift; ``estimate_pupil_offset`` finds it and this wrapper subtracts it.
+    """
+
+    def __init__(self, model: GPCalibration | PolynomialCalibration, offset_px: FloatArray) -> None:
+        self.model = model
+        self.offset_px = np.asarray(offset_px, dtype=np.float64).reshape(2)
+        self.method = model.method
+        self.info = {**model.info, "recentre_offset_px": [float(v) for v in self.offset_px]}
+
+    def predict(
+        self, left_xy_px: FloatArray, right_xy_px: FloatArray
+    ) -> tuple[FloatArray, FloatArray | None]:
+        return self.model.predict(
+            np.asarray(left_xy_px) - self.offset_px, np.asarray(right_xy_px) - self.offset_px
+        )
+
+    def predict_one(self, sample: BinocularSample) -> GazePoint | None:
+        dx, dy = float(self.offset_px[0]), float(self.offset_px[1])
+        left = PupilObs(
+            sample.left.x_px - dx,
+            sample.left.y_px - dy,
+            sample.left.valid,
+            sample.left.confidence,
+            sample.left.diameter_px,
+        )
+        right = PupilObs(
+            sample.right.x_px - dx,
+            sample.right.y_px - dy,
+            sample.right.valid,
+            sample.right.confidence,
+            sample.right.diameter_px,
+        )
+        return self.model.predict_one(BinocularSample(sample.t_s, left, right))
+
+    def to_bytes(self) -> bytes:
+        raise CalibrationError(
+            "a re-centred calibration is a session state, not a stored calibration; store the base model"
+        )
+
+
+def estimate_pupil_offset(
+    model: GPCalibration | PolynomialCalibration,
+    left_xy_px: FloatArray,
+    right_xy_px: FloatArray,
+    target_xyz_cm: FloatArray,
+    *,
+    iterations: int = 5,
+) -> FloatArray:
+    """The common pupil shift [px] (x, y) that best explains fixations on known targets:
+    Gauss-Newton on the median prediction error of each target's samples."""
+    left = np.asarray(left_xy_px, dtype=np.float64)
+    right = np.asarray(right_xy_px, dtype=np.float64)
+    target = np.atleast_2d(np.asarray(target_xyz_cm, dtype=np.float64))
+    ok = _valid_rows(left, right)
+    if target.shape[0] == 1:
+        target = np.repeat(target, left.shape[0], axis=0)
+    if ok.sum() < 5:
+        raise CalibrationError("need at least 5 samples with both pupils to re-centre")
+    left, right, target = left[ok], right[ok], target[ok]
+    delta = np.zeros(2)
+
+    def err(d: FloatArray) -> FloatArray:
+        m, _ = model.predict(left - d, right - d)
+        return np.asarray(np.median(m - target, axis=0))
+
+    h = 0.1
+    for _ in range(iterations):
+        e0 = err(delta)
+        jac = np.column_stack([(err(delta + h * np.eye(2)[k]) - e0) / h for k in range(2)])
+        step, *_ = np.linalg.lstsq(jac, -e0, rcond=None)
+        delta = delta + step
+        if np.linalg.norm(step) < 1e-3:
+            break
+    return delta
 
 
 def load_model(data: bytes) -> GPCalibration | PolynomialCalibration:
@@ -458,6 +574,38 @@ def _column_lag_targets(
     tm, tv = np.asarray(rows.t_s, dtype=np.float64), t_rows
     out = np.column_stack([np.interp(points.t_s + lags[j], tm, tv[:, j]) for j in range(3)])
     return out, lags
+
+
+def _head_drift(
+    t_s: FloatArray,
+    left: FloatArray,
+    right: FloatArray,
+    t_model: FloatArray,
+    w: FloatArray,
+    keep: NDArray[np.bool_],
+    transform: OutputTransform,
+    options: FitOptions,
+) -> FloatArray:
+    """The common pupil shift h(t) (n, 2) [px] of every point (``backend.calibration.drift``),
+    alternating with refits of the parametric mean on the corrected pupils."""
+    target_cm = transform.inverse(t_model)
+    total = np.zeros((left.shape[0], 2))
+    tk = t_s[keep]
+    for _ in range(options.drift_iterations):
+        lc, rc = left - total, right - total
+        fm = FeatureMap.fit(lc[keep], rc[keep])
+        coef = weighted_lstsq(fm.design(options.mean_basis, lc[keep], rc[keep]), t_model[keep], w[keep])
+
+        def predict_cm(
+            a: FloatArray, b: FloatArray, fm: FeatureMap = fm, coef: FloatArray = coef
+        ) -> FloatArray:
+            return transform.inverse(fm.design(options.mean_basis, a, b) @ coef)
+
+        res = predict_cm(lc[keep], rc[keep]) - target_cm[keep]
+        jac = pupil_shift_jacobian(predict_cm, lc[keep], rc[keep])
+        hk = estimate_head_drift(tk, jac, res, bandwidth_s=options.head_drift_bandwidth_s)
+        total += np.column_stack([np.interp(t_s, tk, hk[:, j]) for j in range(2)])
+    return total - total[keep].mean(axis=0)
 
 
 def _fit_gp_points(
@@ -514,6 +662,21 @@ def _fit_gp_points(
     w = transform.cm_weights(t_model)
     if options.reject_outliers:
         keep &= inlier_mask(design, t_model, w, k=options.outlier_k)
+    offset_ref = np.zeros(2)
+    drift_rms = None
+    span = float(points.t_s[-1] - points.t_s[0]) if len(points) else 0.0
+    if options.head_drift_bandwidth_s > 0 and span > 4 * options.head_drift_bandwidth_s:
+        _report(progress, "head drift", 0.15)
+        h = _head_drift(points.t_s, left, right, t_model, w, keep, transform, options)
+        left, right = left - h, right - h
+        features = FeatureMap.fit(left[keep], right[keep])
+        z = features.z(left, right)
+        design = features.design(options.mean_basis, left, right, z)
+        drift_rms = float(np.sqrt(np.mean(np.sum(h**2, axis=1))))
+        if options.drift_reference == "end":
+            recent = points.t_s >= points.t_s[-1] - options.head_drift_bandwidth_s
+            offset_ref = h[recent].mean(axis=0)
+    timings["drift_s"] = time.perf_counter() - t0 - sum(timings.values())
     z, design, t_model, w = z[keep], design[keep], t_model[keep], w[keep]
     coef = weighted_lstsq(design, t_model, w)
     residual = t_model - design @ coef
@@ -544,11 +707,15 @@ def _fit_gp_points(
         "viewpoint_rms_cm": viewpoint.rms_cm if viewpoint is not None else None,
         "raw_rms_cm": viewpoint.raw_rms_cm if viewpoint is not None else None,
         "column_lags_s": column_lags,
+        "head_drift_rms_px": drift_rms,
+        "input_offset_px": [float(v) for v in offset_ref],
         "mean_rms_cm": float(np.sqrt(np.mean(np.sum((residual * w) ** 2, axis=1)))),
         "hyperparameters": [h.to_dict() for h in hps] if hps is not None else None,
     }
     cover = manifold_cover(z, target[keep])
-    parts = _GPParts(features, options.mean_basis, transform, coef, z, residual, hps, resid_sd, cover)
+    parts = _GPParts(
+        features, options.mean_basis, transform, coef, z, residual, hps, resid_sd, cover, offset_ref
+    )
     model = GPCalibration(parts, info, low_rank_max=options.low_rank_max, low_rank_tol=options.low_rank_tol)
     timings["posterior_s"] = time.perf_counter() - t0 - sum(timings.values())
     model.info["timings"] = timings
@@ -705,6 +872,8 @@ __all__ = [
     "FitOptions",
     "GPCalibration",
     "PolynomialCalibration",
+    "Recentred",
+    "estimate_pupil_offset",
     "fit_calibration",
     "fit_points",
     "load_model",

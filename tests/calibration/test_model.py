@@ -79,7 +79,7 @@ def test_predict_nan_rows_and_predict_one(gp_model: GPCalibration, recording: Sy
 def test_live_low_rank_path_close_to_exact(gp_model: GPCalibration, validation) -> None:  # type: ignore[no-untyped-def]
     rec, _ = validation
     ok = np.all(np.isfinite(rec.left_xy_px), axis=1) & np.all(np.isfinite(rec.right_xy_px), axis=1)
-    exact_m, exact_s = gp_model.predict(rec.left_xy_px[ok], rec.right_xy_px[ok])
+    exact_m, exact_s = gp_model.predict(rec.left_xy_px[ok], rec.right_xy_px[ok], exact=True)
     lr_m, lr_s = gp_model.predict(rec.left_xy_px[ok], rec.right_xy_px[ok], exact=False)
     dm = np.linalg.norm(exact_m - lr_m, axis=1)
     ds = np.abs(exact_s - lr_s)
@@ -88,6 +88,10 @@ def test_live_low_rank_path_close_to_exact(gp_model: GPCalibration, validation) 
     )
     assert np.percentile(dm, 99) < 0.1
     assert np.percentile(ds, 99) < 0.05
+    # The default batch path: exact mean, low-rank sd.
+    b_m, b_s = gp_model.predict(rec.left_xy_px[ok], rec.right_xy_px[ok])
+    np.testing.assert_allclose(b_m, exact_m, atol=1e-9)
+    np.testing.assert_allclose(b_s, lr_s, atol=1e-3)  # same sd; its Jacobian uses the exact mean
 
 
 def test_round_trip_bytes(
@@ -256,3 +260,75 @@ def test_exact_gp_path_matches_scikit_learn(gp_model: GPCalibration) -> None:
         scale = float(np.std(gp.y)) or 1.0
         np.testing.assert_allclose(m / scale, m_sk / scale, atol=1e-6)
         np.testing.assert_allclose(s / scale, s_sk / scale, atol=1e-6)
+
+
+def test_head_drift_is_estimated_and_removed(trajectory, params) -> None:  # type: ignore[no-untyped-def]
+    from backend.calibration.drift import estimate_head_drift, pupil_shift_jacobian
+
+    from .synth import as_rows, project_pupils, simulate
+
+    rec = simulate(params, trajectory.positions_at, trajectory.duration_s, np.random.default_rng(21))
+    # A slow common pupil shift, as a head translation in front of fixed cameras.
+    shift = np.column_stack(
+        [2.0 * np.sin(2 * np.pi * rec.t_s / 60.0), 1.5 * np.cos(2 * np.pi * rec.t_s / 45.0)]
+    )
+    drifted = SynthRecording(
+        rec.t_s,
+        rec.left_xy_px + shift,
+        rec.right_xy_px + shift,
+        rec.gaze_target_cm,
+        rec.marker_t_s,
+        rec.marker_xyz_cm,
+    )
+    rows = as_rows(drifted)
+    with_fix = fit_calibration(rows, "gp", rng=np.random.default_rng(0))
+    without = fit_calibration(
+        rows, "gp", rng=np.random.default_rng(0), options=FitOptions(head_drift_bandwidth_s=0.0)
+    )
+    true_rms = float(np.sqrt(np.mean(np.sum((shift - shift.mean(axis=0)) ** 2, axis=1))))
+    assert with_fix.info["head_drift_rms_px"] == pytest.approx(true_rms, rel=0.5)
+    # Noise-free pupils at the calibration's mean head position, over the volume: removing
+    # the drift must not cost accuracy (here the passes average it out either way).
+    probe = np.array(
+        [[-15.0, 25.0, 8.0], [-10.0, 35.0, 25.0], [12.0, 28.0, 15.0], [15.0, 22.0, 28.0], [0.0, 30.0, 18.0]]
+    )
+    lp, rp = project_pupils(params, probe)
+    ms = shift.mean(axis=0)
+    e_fix = np.linalg.norm(with_fix.predict(lp + ms, rp + ms)[0] - probe, axis=1).mean()
+    e_no = np.linalg.norm(without.predict(lp + ms, rp + ms)[0] - probe, axis=1).mean()
+    print("drift removed:", e_fix, "not removed:", e_no, "rms", with_fix.info["head_drift_rms_px"], true_rms)
+    assert e_fix < e_no + 0.05
+    # Without drift the estimate stays small.
+    clean = fit_calibration(as_rows(rec), "gp", rng=np.random.default_rng(0))
+    assert clean.info["head_drift_rms_px"] < 0.3 * true_rms
+    # The estimator on its own: a constant Jacobian and residuals made by a known shift.
+    t = np.linspace(0, 100, 400)
+    jac = np.tile(np.array([[0.5, 0.0], [0.0, 0.1], [0.0, 0.45]]), (400, 1, 1))
+    h_true = np.column_stack([np.sin(t / 10), np.cos(t / 15)])
+    h = estimate_head_drift(t, jac, np.einsum("nki,ni->nk", jac, h_true), bandwidth_s=2.0)
+    np.testing.assert_allclose(h[20:-20], (h_true - h_true.mean(axis=0))[20:-20], atol=0.05)
+    jj = pupil_shift_jacobian(
+        lambda a, b: np.column_stack([a[:, 0] + b[:, 0], a[:, 1], b[:, 1]]),
+        np.zeros((2, 2)),
+        np.zeros((2, 2)),
+    )
+    np.testing.assert_allclose(jj[0], [[2.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
+
+
+def test_recentred_model_shifts_both_pupils(gp_model: GPCalibration, recording: SynthRecording) -> None:
+    from backend.calibration.model import Recentred, estimate_pupil_offset
+
+    ok = np.all(np.isfinite(recording.left_xy_px), axis=1) & np.all(
+        np.isfinite(recording.right_xy_px), axis=1
+    )
+    left, right = recording.left_xy_px[ok][:300], recording.right_xy_px[ok][:300]
+    target, _ = gp_model.predict(left, right)
+    off = estimate_pupil_offset(gp_model, left + (1.5, -1.0), right + (1.5, -1.0), target)
+    np.testing.assert_allclose(off, [1.5, -1.0], atol=0.1)
+    rc = Recentred(gp_model, off)
+    m, _ = rc.predict(left + off, right + off)
+    assert np.median(np.linalg.norm(m - target, axis=1)) < 0.05
+    g = rc.predict_one(_sample(left[0] + off, right[0] + off))
+    assert g is not None and np.linalg.norm(np.array(g.xyz_cm) - target[0]) < 0.3
+    with pytest.raises(CalibrationError):
+        rc.to_bytes()
