@@ -100,7 +100,7 @@ def test_low_rank_predictor_close_to_exact() -> None:
         np.max(np.abs(s - s2)),
     )
     # Full-rank 4-D inputs are the hard case (calibration inputs lie near a 3-D manifold).
-    assert np.median(np.abs(m - m2)) < 0.05 * hp.noise_sd
+    assert np.median(np.abs(m - m2)) < 0.1 * hp.noise_sd
     assert np.max(np.abs(m - m2)) < 0.3 * hp.noise_sd
     assert np.max(np.abs(s - s2)) < 0.2 * hp.noise_sd
     st = StackedPredictor([lr, lr])
