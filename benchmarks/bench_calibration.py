@@ -35,6 +35,7 @@ from backend.calibration.evaluation import (
     FixationEvaluation,
     SplitEvaluation,
     evaluate_fixations,
+    evaluate_fixations_recentred,
     evaluate_split,
 )
 from backend.calibration.model import (
@@ -134,6 +135,7 @@ class Scores:
     split: SplitEvaluation
     val: FixationEvaluation
     fit_s: float
+    val_recentred: FixationEvaluation | None = None
 
 
 def score_session(session: Session, method: str, options: FitOptions | None = None, seed: int = 0) -> Scores:
@@ -144,7 +146,10 @@ def score_session(session: Session, method: str, options: FitOptions | None = No
     points, _ = select_points(session.data, opts)
     split = evaluate_split(points, method, np.random.default_rng(seed), options=opts, rows=session.data)
     val = evaluate_fixations(model, session.val_t_s, session.val_left, session.val_right, session.windows)
-    return Scores(split, val, fit_s)
+    rc = evaluate_fixations_recentred(
+        model, session.val_t_s, session.val_left, session.val_right, session.windows
+    )
+    return Scores(split, val, fit_s, rc)
 
 
 def _fmt3(v: tuple[float, ...] | np.ndarray) -> str:
@@ -319,7 +324,11 @@ def main(argv: list[str] | None = None) -> int:
                 PAPER_TABLE_I["euclid_sd_cm"],
             )
         ]
-        for which, label in (("split", "70/30 split"), ("val", "off-trajectory")):
+        for which, label in (
+            ("split", "70/30 split"),
+            ("val", "off-trajectory"),
+            ("val_recentred", "off-traj., drift check*"),
+        ):
             for vname in variants:
                 mae, mean, sd = agg(per[vname], which)
                 rows.append((f"{vname:10s} {label}", mae, mean, sd))
@@ -328,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             f"Accuracy, {cname}, {n_part} simulated participants (mean over participants of per-participant statistics)"
         )
         print(_table(rows))
+        print("  * re-centred on the previous validation fixation (its known target), fixations 2-9 scored")
         gp_val = np.array([sc.val.euclid_mean_cm for sc in per["gp"]])
         for base in ("poly", "poly-plain"):
             b = np.array([sc.val.euclid_mean_cm for sc in per[base]])

@@ -20,6 +20,7 @@ then ``fit_points``.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -214,11 +215,12 @@ class GPCalibration:
         self.low_rank: tuple[LowRankPredictor, ...] = ()
         self._stacked: StackedPredictor | None = None
         if parts.hps is not None:
-            self.gps = tuple(ExactGP(parts.z_train, parts.residual[:, j], parts.hps[j]) for j in range(3))
-            cover = parts.cover if parts.cover is not None else cover_points(parts.z_train)
-            self.low_rank = tuple(
-                LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol, cover) for g in self.gps
-            )
+            with _blas_single_thread():
+                self.gps = tuple(ExactGP(parts.z_train, parts.residual[:, j], parts.hps[j]) for j in range(3))
+                cover = parts.cover if parts.cover is not None else cover_points(parts.z_train)
+                self.low_rank = tuple(
+                    LowRankPredictor.from_exact(g, low_rank_max, low_rank_tol, cover) for g in self.gps
+                )
             self._stacked = StackedPredictor(list(self.low_rank))
         # The live path's constants, flattened for a few small NumPy calls per sample.
         f = parts.features
@@ -724,6 +726,19 @@ def _fit_gp_points(
     return model
 
 
+def _blas_single_thread() -> contextlib.AbstractContextManager[object]:
+    """BLAS limited to one thread while fitting: the fit's matrices are small (<= 2000),
+    where a second thread gains little on an idle machine, and on a busy one (the
+    console's device loops, other processes) OpenBLAS threads spinning for a core made
+    the test suite 14x slower (312 s vs 22 s at load 8 on 2 cores). The thread count is
+    all it changes (not OPENBLAS_CORETYPE), and only for the duration of the fit."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - scikit-learn brings it
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def fit_points(
     points: CalibrationPoints,
     method: str = "gp",
@@ -753,6 +768,18 @@ def fit_points(
     )
     if not finite.all():
         raise CalibrationError("calibration points must have both pupils and a finite target")
+    with _blas_single_thread():
+        return _fit_points(points, method, opts, gen, progress, rows)
+
+
+def _fit_points(
+    points: CalibrationPoints,
+    method: str,
+    opts: FitOptions,
+    gen: np.random.Generator,
+    progress: ProgressCallback | None,
+    rows: CalibrationData | None,
+) -> GPCalibration | PolynomialCalibration:
     if method == "poly":
         _report(progress, "fitting", 0.0)
         model = PolynomialCalibration.fit(
@@ -840,7 +867,8 @@ def fit_calibration(
             return None
         return lambda stage, f: progress(stage, offset + scale * f)
 
-    points, summary = select_points(data, opts, sub(0.0, 0.2))
+    with _blas_single_thread():
+        points, summary = select_points(data, opts, sub(0.0, 0.2))
     if len(points) < MIN_POINTS[method]:
         counts = summary["collection"]
         raise CalibrationError(
