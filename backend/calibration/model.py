@@ -4,18 +4,40 @@
 evaluation), ``predict_one`` for the live path, ``to_bytes`` / ``load_model`` to store
 it. Two methods:
 
-* ``"gp"`` (``GPCalibration``): paper 000's GP regression, built for the physics
-  (``backend.calibration.geometry`` and ``features``): version/vergence inputs,
-  projective output coordinates relative to an estimated viewpoint, a parametric mean
-  fitted first with rejection by residual, then three independent GPs (paper 000 sec.
-  II-A: "we trained 3 independent regressors, one for each 3D coordinate") on the mean's
-  residual with Matérn 5/2 ARD covariance, Gaussian likelihood, exact inference and
-  hyperparameters by maximum marginal likelihood (sec. III), with length-scale bounds;
+* ``"gp"`` (``GPCalibration``): paper 000's GP regression (sec. III: "(1) Linear Mean,
+  (2) Matérn covariance, (3) Gaussian Likelihood and (4) Exact Inference"; sec. II-A:
+  "we trained 3 independent regressors, one for each 3D coordinate"), built for the
+  physics: a parametric mean fitted first (with rejection by residual), then three
+  independent GPs on its residual (Matérn 5/2, ARD, hyperparameters by maximum marginal
+  likelihood);
 * ``"poly"`` (``backend.calibration.baseline.PolynomialCalibration``).
 
 ``fit_calibration`` takes full-rate rows (pupils NaN where not detected, targets per row)
-and chooses its own points: lag estimate (``sync``), collection rules (``collection``),
-then ``fit_points``.
+and chooses its own points: lag (``sync``), collection rules (``collection``), input
+smoothing, then ``fit_points``.
+
+What each choice gave, off the trajectory (per-fixation error on 9 static points, mean
+over 7 simulated participants of ``sim/participant.py``; "no drift" = default noise with
+head drift off, "drift" = default noise; see ``benchmarks/bench_calibration.py``):
+
+* input smoothing of the chosen points (+-50 ms of clean neighbours: regression dilution
+  of the small vergence signal): 1.15 -> 0.44 cm (no drift), 2.26 -> 2.03 cm (drift);
+* mean basis: the paper's *linear* mean, even in projective coordinates, left 2.0 cm
+  (the cameras look up at the eyes from 35 deg below: each eye's pupil-to-direction map
+  is far from linear), a quadratic mean 0.46-0.54 cm: quadratic it is;
+* projective outputs (direction tangents and inverse depth from an estimated viewpoint)
+  against raw cm with the same quadratic mean: 0.46 vs 0.56 cm where chosen; chosen
+  when its fit is >= 1 % better than the raw frame's, else the raw frame (foreign frames);
+* the GP on the residual: with free length scales it interpolated along the path and
+  made things worse (2.9 vs 2.5 cm, drift); with length scales >= 3 standardised units,
+  amplitude <= 1.5x and noise >= 0.2x the residual's sd it is neutral (0.44 vs 0.44 cm
+  no drift, 2.03 vs 2.02 cm drift) and gives calibrated-ish sds (95 % coverage ~0.9 on
+  the split) for the safety supervisor: kept, as the paper's method and for the sd;
+* one lag per projective coordinate (vergence trails version by ~0.1 s): 0.57 -> 0.56 cm;
+* head drift removed from the training pupils (``drift``): 2.07 -> 1.91 cm (drift),
+  0.38 -> 0.40 cm (no drift); its spread joins the predictive variance (where the head
+  is during use is unknown): 95 % coverage on the split 0.41-0.80 -> 0.90-0.91;
+* hyperparameters on a 300-point subset, posterior on all points: fit < 2 s for 1500.
 """
 
 from __future__ import annotations
@@ -197,6 +219,8 @@ class _GPParts:
     resid_sd: FloatArray  # (3,) model-coordinate rms residual, the sd when there is no GP
     cover: FloatArray | None = None  # (c, 4) inputs where the live path must match the exact one
     input_offset_px: FloatArray | None = None  # (2,) subtracted from both pupils (head drift reference)
+    # (3,) model-coordinate variance the head drift adds (where the head will be is unknown)
+    drift_var: FloatArray | None = None
 
 
 class GPCalibration:
@@ -235,6 +259,7 @@ class GPCalibration:
             else np.asarray(parts.input_offset_px, dtype=np.float64)
         )
         self._offset_xy = (float(self._offset[0]), float(self._offset[1]))
+        self._drift_var = None if parts.drift_var is None else np.asarray(parts.drift_var, dtype=np.float64)
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -292,6 +317,8 @@ class GPCalibration:
                     m, s = self.low_rank[j].predict(z)
                 t[:, j] += m
                 sd_t[:, j] = s
+        if self._drift_var is not None:
+            sd_t = np.sqrt(sd_t**2 + self._drift_var)
         mean[ok] = self._p.transform.inverse(t)
         sd[ok] = self._p.transform.inverse_sd(t, sd_t)
         return mean, sd
@@ -346,6 +373,8 @@ class GPCalibration:
             t = t + m
         else:
             sd_t = self._p.resid_sd
+        if self._drift_var is not None:
+            sd_t = np.sqrt(sd_t * sd_t + self._drift_var)
         tr = self._p.transform
         if tr.kind == "raw":
             xyz = t
@@ -380,6 +409,8 @@ class GPCalibration:
             arrays["cover"] = p.cover
         if p.input_offset_px is not None:
             arrays["input_offset_px"] = p.input_offset_px
+        if p.drift_var is not None:
+            arrays["drift_var"] = p.drift_var
         meta = {
             "method": GP_METHOD,
             "basis": p.basis,
@@ -425,8 +456,9 @@ class GPCalibration:
             info = meta.get("info", {})
             cover = storage.require(arrays, "cover", (None, 4)) if "cover" in arrays else None
             offset = storage.require(arrays, "input_offset_px", (2,)) if "input_offset_px" in arrays else None
+            dvar = storage.require(arrays, "drift_var", (3,)) if "drift_var" in arrays else None
             parts = _GPParts(
-                features, basis, transform, coef, z_train, residual, hps, resid_sd, cover, offset
+                features, basis, transform, coef, z_train, residual, hps, resid_sd, cover, offset, dvar
             )
             expected_cols = features.design(basis, np.zeros((1, 2)), np.zeros((1, 2))).shape[1]
             if coef.shape[0] != expected_cols:
@@ -666,10 +698,18 @@ def _fit_gp_points(
         keep &= inlier_mask(design, t_model, w, k=options.outlier_k)
     offset_ref = np.zeros(2)
     drift_rms = None
+    drift_var: FloatArray | None = None
     span = float(points.t_s[-1] - points.t_s[0]) if len(points) else 0.0
     if options.head_drift_bandwidth_s > 0 and span > 4 * options.head_drift_bandwidth_s:
         _report(progress, "head drift", 0.15)
         h = _head_drift(points.t_s, left, right, t_model, w, keep, transform, options)
+        # The drift's spread, seen through the mean model, is the uncertainty about where
+        # the head is when the model is used: it joins the predictive variance.
+        fm0 = FeatureMap.fit(left[keep], right[keep])
+        c0 = weighted_lstsq(fm0.design(options.mean_basis, left[keep], right[keep]), t_model[keep], w[keep])
+        shifted = fm0.design(options.mean_basis, left[keep] - h[keep], right[keep] - h[keep]) @ c0
+        plain = fm0.design(options.mean_basis, left[keep], right[keep]) @ c0
+        drift_var = np.mean((shifted - plain) ** 2, axis=0)
         left, right = left - h, right - h
         features = FeatureMap.fit(left[keep], right[keep])
         z = features.z(left, right)
@@ -716,7 +756,17 @@ def _fit_gp_points(
     }
     cover = manifold_cover(z, target[keep])
     parts = _GPParts(
-        features, options.mean_basis, transform, coef, z, residual, hps, resid_sd, cover, offset_ref
+        features,
+        options.mean_basis,
+        transform,
+        coef,
+        z,
+        residual,
+        hps,
+        resid_sd,
+        cover,
+        offset_ref,
+        drift_var,
     )
     model = GPCalibration(parts, info, low_rank_max=options.low_rank_max, low_rank_tol=options.low_rank_tol)
     timings["posterior_s"] = time.perf_counter() - t0 - sum(timings.values())
