@@ -66,7 +66,9 @@ ROLL_JOINTS = ("forearm_roll", "wrist_rotate")
 # wrist meshes are bulkier, from 2 cm above the table (its fingers touch the table lower down).
 BUILTIN_REACH = DEFAULT_WORK_VOLUME
 MENAGERIE_REACH = WorkVolume(
-    min_cm=Vec3(DEFAULT_WORK_VOLUME.min_cm.x, DEFAULT_WORK_VOLUME.min_cm.y, max(2.0, DEFAULT_WORK_VOLUME.min_cm.z)),
+    min_cm=Vec3(
+        DEFAULT_WORK_VOLUME.min_cm.x, DEFAULT_WORK_VOLUME.min_cm.y, max(2.0, DEFAULT_WORK_VOLUME.min_cm.z)
+    ),
     max_cm=DEFAULT_WORK_VOLUME.max_cm,
 )
 
@@ -101,7 +103,9 @@ class TableObject:
         if not all(math.isfinite(v) and v > 0 for v in self.size_cm):
             raise InputDataError(f"object {self.name!r}: size_cm {tuple(self.size_cm)} must be positive")
         if max(self.size_cm) > 20.0:
-            raise InputDataError(f"object {self.name!r}: size_cm {tuple(self.size_cm)} is over 20 cm, too big to grasp")
+            raise InputDataError(
+                f"object {self.name!r}: size_cm {tuple(self.size_cm)} is over 20 cm, too big to grasp"
+            )
         if not all(math.isfinite(v) for v in self.xyz_cm):
             raise InputDataError(f"object {self.name!r}: xyz_cm {tuple(self.xyz_cm)} is not finite")
         if self.xyz_cm.z < self.size_cm.z / 2 - 1e-6:
@@ -118,9 +122,15 @@ class TableObject:
 # A few small things inside the footprint of the default work volume (x -20..20, y 20..40 cm),
 # resting on the table, clear of the arm's home pose.
 DEFAULT_OBJECTS: tuple[TableObject, ...] = (
-    TableObject("red_cube", Vec3(-12.0, 30.0, 1.5), Vec3(3.0, 3.0, 3.0), (0.85, 0.15, 0.15, 1.0), "box", 0.02),
-    TableObject("green_can", Vec3(0.0, 34.0, 2.5), Vec3(3.0, 3.0, 5.0), (0.2, 0.7, 0.25, 1.0), "cylinder", 0.03),
-    TableObject("blue_block", Vec3(12.0, 28.0, 2.0), Vec3(2.5, 2.5, 4.0), (0.2, 0.35, 0.85, 1.0), "box", 0.02),
+    TableObject(
+        "red_cube", Vec3(-12.0, 30.0, 1.5), Vec3(3.0, 3.0, 3.0), (0.85, 0.15, 0.15, 1.0), "box", 0.02
+    ),
+    TableObject(
+        "green_can", Vec3(0.0, 34.0, 2.5), Vec3(3.0, 3.0, 5.0), (0.2, 0.7, 0.25, 1.0), "cylinder", 0.03
+    ),
+    TableObject(
+        "blue_block", Vec3(12.0, 28.0, 2.0), Vec3(2.5, 2.5, 4.0), (0.2, 0.35, 0.85, 1.0), "box", 0.02
+    ),
 )
 
 
@@ -179,7 +189,7 @@ def menagerie_available_offline() -> bool:
     try:
         robot = mujoco_menagerie.get(MENAGERIE_ROBOT)
         cache = mujoco_menagerie.Cache()
-    except Exception:  # noqa: BLE001 - a broken registry means "not available"
+    except Exception:  # a broken registry means "not available"
         return False
     if cache.root is not None:
         return (cache.root / robot.name).is_dir()
@@ -217,7 +227,9 @@ def load_arm_model(
     try:
         return _build(_menagerie_spec(), "menagerie", objs)
     except DeviceError as exc:
-        log.warning("Menagerie %s failed to load (%s); using the builtin WidowX-class model", MENAGERIE_ROBOT, exc)
+        log.warning(
+            "Menagerie %s failed to load (%s); using the builtin WidowX-class model", MENAGERIE_ROBOT, exc
+        )
         return _build(_builtin_spec(), "builtin", objs)
 
 
@@ -232,7 +244,9 @@ def _validate_objects(objs: Sequence[TableObject]) -> None:
 
 def _builtin_spec() -> mujoco.MjSpec:
     if not BUILTIN_XML.is_file():
-        raise DeviceError(f"builtin arm model {BUILTIN_XML} is missing: reinstall vergence (package data sim/assets)")
+        raise DeviceError(
+            f"builtin arm model {BUILTIN_XML} is missing: reinstall vergence (package data sim/assets)"
+        )
     return mujoco.MjSpec.from_file(str(BUILTIN_XML))
 
 
@@ -241,7 +255,9 @@ def _menagerie_spec() -> mujoco.MjSpec:
     try:
         import mujoco_menagerie
     except ImportError as exc:
-        raise DeviceError("the Menagerie arm needs the mujoco-menagerie package: pip install mujoco-menagerie") from exc
+        raise DeviceError(
+            "the Menagerie arm needs the mujoco-menagerie package: pip install mujoco-menagerie"
+        ) from exc
     try:
         spec = mujoco_menagerie.get(MENAGERIE_ROBOT).spec(MENAGERIE_ENTRY)
     except Exception as exc:  # MenagerieError, DownloadError, OSError, MuJoCo parse errors
@@ -296,7 +312,9 @@ def _copy_table_from_builtin(spec: mujoco.MjSpec) -> None:
         group=table.group,
     )
     light = builtin.light("top")
-    spec.worldbody.add_light(name="top", pos=list(light.pos), dir=list(light.dir), diffuse=list(light.diffuse))
+    spec.worldbody.add_light(
+        name="top", pos=list(light.pos), dir=list(light.dir), diffuse=list(light.diffuse)
+    )
 
 
 def _add_objects(spec: mujoco.MjSpec, objs: Sequence[TableObject]) -> None:
@@ -326,7 +344,9 @@ def _add_objects(spec: mujoco.MjSpec, objs: Sequence[TableObject]) -> None:
         )
 
 
-def _build(spec: mujoco.MjSpec, source: Literal["builtin", "menagerie"], objs: tuple[TableObject, ...]) -> ArmModel:
+def _build(
+    spec: mujoco.MjSpec, source: Literal["builtin", "menagerie"], objs: tuple[TableObject, ...]
+) -> ArmModel:
     _add_objects(spec, objs)
     try:
         model = spec.compile()
@@ -335,7 +355,9 @@ def _build(spec: mujoco.MjSpec, source: Literal["builtin", "menagerie"], objs: t
     return _index(model, source, objs)
 
 
-def _index(model: mujoco.MjModel, source: Literal["builtin", "menagerie"], objs: tuple[TableObject, ...]) -> ArmModel:
+def _index(
+    model: mujoco.MjModel, source: Literal["builtin", "menagerie"], objs: tuple[TableObject, ...]
+) -> ArmModel:
     """Find the arm's joints and actuators from the actuators' transmission targets."""
     gripper_act = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, "gripper")
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "marker")

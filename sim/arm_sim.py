@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from backend.errors import InputDataError
-from backend.types import DEFAULT_WORK_VOLUME, ArmCommand, ArmState, GripperState, Vec3, WorkVolume
+from backend.types import ArmCommand, ArmState, GripperState, Vec3, WorkVolume
 from sim.arm_model import ArmModel, load_arm_model
 
 log = logging.getLogger(__name__)
@@ -66,16 +66,24 @@ GRIPPER_SPEED_M_S = 0.044
 GRIPPER_STILL_M_S = 0.002
 # Joint-target rate limit [rad/s]: the servos' Velocity_Limit (30 rev/min = pi rad/s).
 MAX_JOINT_SPEED_RAD_S = math.pi
-# The IK's approach-axis target follows the preferred one (DlsIk.pitch_for) at no more than
-# MAX_AXIS_TURN_RAD_S, converging with AXIS_TURN_TIME_CONSTANT_S near it (ArmSim._update_axis).
-MAX_AXIS_TURN_RAD_S = 0.3
-AXIS_TURN_TIME_CONSTANT_S = 0.3
+# How the IK's approach axis follows the pitch window (ArmSim._secondary_axis): a lag of
+# AXIS_TRACK_TIME_S, turning at most AXIS_TURN_PER_M radians per metre the set-point travels
+# (the window's height law asks 3.5 rad/m) and at least MIN_AXIS_TURN_RAD_S when slow or still.
+AXIS_TRACK_TIME_S = 0.05
+AXIS_TURN_PER_M = 5.0
+MIN_AXIS_TURN_RAD_S = 0.3
 AXIS_SETTLED_RAD = 1e-4
+# Width of the smooth minima/maxima that combine the pitch window's bounds [rad].
+PITCH_BLEND_RAD = 0.1
 # Keep IK solutions this far inside the joint limits so the servos never press on them.
 JOINT_LIMIT_MARGIN_RAD = 0.01
-# Geometric margins of the pitch window (DlsIk.pitch_for).
-WRIST_MIN_RADIUS_M = 0.12
-TABLE_CLEARANCE_M = 0.002
+# Bounds of the pitch window near the base and the table (DlsIk.pitch_for): 4 deg steeper per
+# cm closer to the base than 30 cm (40 deg at the work volume's near edge, y = 20 cm, keeps the
+# wrist ~8 cm out from the base's axis); at most 45 deg per cm above the floor (the fingertips,
+# 1.75 cm beyond the marker and 0.8 cm below its axis, clear the table up to ~45 deg at 2 cm).
+BASE_PITCH_FROM_M = 0.30
+BASE_PITCH_RAD_PER_M = math.radians(4.0) * 100.0
+TABLE_PITCH_RAD_PER_M = math.radians(45.0) * 100.0
 # The preferred pitch gives way (is lowered towards horizontal) where it would need the wrist
 # further from the shoulder than this fraction of the arm's shoulder-to-wrist reach.
 COMFORT_REACH_FRACTION = 0.85
@@ -144,6 +152,16 @@ def _cm(v: FloatArray) -> Vec3:
 
 def _m(v: tuple[float, float, float]) -> FloatArray:
     return np.array([v[0], v[1], v[2]], dtype=np.float64) / 100.0
+
+
+def _smin(a: float, b: float, width: float) -> float:
+    """Smooth minimum: never above ``min(a, b)``, within ``width / 2`` of it, no kink."""
+    return 0.5 * (a + b - math.sqrt((a - b) ** 2 + width * width))
+
+
+def _smax(a: float, b: float, width: float) -> float:
+    """Smooth maximum: never below ``max(a, b)``, within ``width / 2`` of it, no kink."""
+    return 0.5 * (a + b + math.sqrt((a - b) ** 2 + width * width))
 
 
 def _turn_towards(a: FloatArray, b: FloatArray, max_angle_rad: float) -> FloatArray:
@@ -227,48 +245,45 @@ class DlsIk:
     def pitch_for(self, target_m: FloatArray) -> float:
         """The pitch [rad below horizontal] the secondary task asks for at ``target_m``.
 
-        A window from the geometry, each bound in closed form so the request varies smoothly
-        with the target (no steps for the servos to chase):
+        A window from the geometry, every bound a smooth function of the target with a
+        bounded slope, combined with smooth minima and maxima (``_smin``, ``_smax``), so that
+        along a path the request, and with it the joint velocities of the IK's null-space
+        motion, change gently and without kinks (a kink would be a joint-velocity step that the
+        servos track imperfectly, showing as a marker speed transient):
 
         - preferred: ``preferred_pitch_rad``, but level at ``level_below_m`` and steeper by
           ``pitch_slope_rad_per_m`` with height (near the table a pitched-down gripper would
           put its fingertips into it);
-        - raised to keep the wrist ``WRIST_MIN_RADIUS_M`` from the base's axis (near the base
-          a level gripper would put the wrist into it);
-        - lowered to keep the fingertips ``TABLE_CLEARANCE_M`` above the table, and the wrist
-          within ``COMFORT_REACH_FRACTION`` of the shoulder-to-wrist reach (far and high, a
-          steep pitch would drive the arm into its stretched singularity, where the position
-          task converges slowly and the secondary task leaks into it).
+        - lowered to keep the wrist within ``COMFORT_REACH_FRACTION`` of the shoulder-to-wrist
+          reach (far and high, a steep pitch would drive the arm into its stretched
+          singularity, where the position task converges slowly and the secondary task leaks
+          into it);
+        - raised near the base (``BASE_PITCH_RAD_PER_M`` per metre closer than
+          ``BASE_PITCH_FROM_M``), where a level gripper would put the wrist into the base;
+        - but kept below the fingertips' table clearance (``TABLE_PITCH_RAD_PER_M`` per metre
+          above ``level_below_m``), which wins close to the table.
         """
-        p = self.preferred_pitch_rad
+        w = PITCH_BLEND_RAD
         z = float(target_m[2])
+        p = self.preferred_pitch_rad
         if self.pitch_slope_rad_per_m is not None:
-            p = min(p, max(0.0, (z - self.level_below_m) * self.pitch_slope_rad_per_m))
+            p = _smin(p, _smax(0.0, (z - self.level_below_m) * self.pitch_slope_rad_per_m, w), w)
         if self._reach is None:
             return p
         shoulder, wrist_reach, hand = self._reach
         rho = math.hypot(float(target_m[0]) - shoulder[0], float(target_m[1]) - shoulder[1])
-        # Wrist clear of the base: rho - hand cos p >= WRIST_MIN_RADIUS_M.
-        room = (rho - WRIST_MIN_RADIUS_M) / hand
-        if room < 1.0:
-            p = max(p, math.acos(max(-1.0, room)))
-        # Fingertips above the table: tip sin p + half_height cos p <= z - clearance.
-        tip, half = self.arm.fingertip_beyond_marker_m, self.arm.finger_half_height_m
-        k = z - TABLE_CLEARANCE_M
-        r_tip = math.hypot(tip, half)
-        if k < r_tip:
-            p = min(p, max(0.0, math.asin(max(-1.0, k / r_tip)) - math.atan2(half, tip)))
         # Wrist within comfortable reach: |(rho - hand cos p, h + hand sin p)| <= limit.
         h = z - shoulder[2]
         limit = COMFORT_REACH_FRACTION * wrist_reach
         big_r = math.hypot(rho, h)
         phi = math.atan2(h, rho)
         c = (rho * rho + h * h + hand * hand - limit * limit) / (2.0 * hand)
-        if big_r < 1e-9 or c <= -big_r:
-            return p  # every pitch keeps the wrist within reach
-        if c >= big_r:
-            return min(p, -phi)  # beyond comfortable reach at any pitch: the least stretched
-        return min(p, -phi + math.acos(c / big_r))
+        if big_r > 1e-9:
+            p = _smin(p, -phi + math.acos(min(1.0, max(-1.0, c / big_r))), w)
+        p = _smax(p, min(math.pi / 2, max(0.0, (BASE_PITCH_FROM_M - rho) * BASE_PITCH_RAD_PER_M)), w)
+        p = _smin(p, max(0.0, (z - self.level_below_m) * TABLE_PITCH_RAD_PER_M), w)
+        # Never pointing up: the wrist, behind the marker, would go down into the table.
+        return _smax(0.0, p, w)
 
     def _measure_reach(self) -> tuple[FloatArray, float, float] | None:
         """Shoulder pivot [m], shoulder-to-wrist reach [m] and wrist-to-marker length [m] at qpos0."""
@@ -467,7 +482,6 @@ class ArmSim:
         self._limit_m_s = setpoint_speed_cm_s(self.max_speed_cm_s) / 100.0
         self._speed_limit_cm_s = self.max_speed_cm_s
         self.governor_holds = 0
-        self._axis_ref = self.ik.forward_m(q)[1]
         self._ik_pending = False
         self._stopped = False
         self._steps = 0
@@ -501,7 +515,9 @@ class ArmSim:
     def advance(self, dt_s: float) -> None:
         """Run the simulation ``dt_s`` seconds forward (rounded to whole physics steps)."""
         if not math.isfinite(dt_s) or dt_s < 0:
-            raise InputDataError(f"advance: dt_s must be a finite, non-negative number of seconds, got {dt_s}")
+            raise InputDataError(
+                f"advance: dt_s must be a finite, non-negative number of seconds, got {dt_s}"
+            )
         self.step(round(dt_s / self.timestep_s))
 
     # --- commands -------------------------------------------------------------------------
@@ -558,7 +574,6 @@ class ArmSim:
         self._goal_m = self._sp_m.copy()
         self._speed_m_s = 0.0
         self._dir = np.zeros(3)
-        self._axis_ref = self.ik.forward_m(q)[1]
         self._ik_pending = False
         self._stopped = True
 
@@ -573,17 +588,16 @@ class ArmSim:
             self._advance_setpoint(dt)
         else:
             self.governor_holds += 1
-        # Stopped means still: no re-orientation in place either.
-        axis_turning = False if self._stopped else self._update_axis(dt)
-        if self._ik_pending or axis_turning:
-            res = self.ik.solve(self._sp_m, self._q_target, axis=self._axis_ref, max_iters=8)
+        if self._ik_pending:
+            axis = self._secondary_axis(dt)
+            res = self.ik.solve(self._sp_m, self._q_target, axis=axis, max_iters=8)
             self.last_ik = res
             step_max = MAX_JOINT_SPEED_RAD_S * dt
             change = res.qpos_rad - self._q_target
             self._q_target = self._q_target + np.clip(change, -step_max, step_max)
             at_goal = self._speed_m_s == 0.0 and bool(np.array_equal(self._sp_m, self._goal_m))
             settled = res.converged and float(np.max(np.abs(change))) < 1e-7
-            self._ik_pending = not (at_goal and settled and not axis_turning)
+            self._ik_pending = not (at_goal and settled)
             self._lag_pending = True
         if self._lag_pending:
             # Lag equalisation: the joints with quicker servos get their targets through a
@@ -601,21 +615,25 @@ class ArmSim:
         self._grip_ctrl = g + float(np.clip(self._grip_goal - g, -step, step))
         self.data.ctrl[self.arm.gripper_actuator_id] = self._grip_ctrl
 
-    def _update_axis(self, dt: float) -> bool:
-        """Turn the IK's approach-axis target towards the preferred one; True while it turns.
+    def _secondary_axis(self, dt: float) -> FloatArray:
+        """The approach axis the IK aims for this tick: the current one turned towards the window.
 
-        The turn rate is a smooth saturation, ``MAX_AXIS_TURN_RAD_S x tanh(angle / (rate x
-        time constant))``: exponential near the goal, capped far from it, and without kinks,
-        so the null-space motion it causes changes joint velocities smoothly (a velocity step
-        there would show up as a marker speed transient, since the servos track it imperfectly).
+        The turn rate is ``cap x tanh(angle / (cap x AXIS_TRACK_TIME_S))``: a first-order lag
+        of ``AXIS_TRACK_TIME_S`` where the window changes gently, saturating smoothly at
+        ``cap``, which grows with the set-point's speed (``AXIS_TURN_PER_M`` radians per metre
+        travelled, at least ``MIN_AXIS_TURN_RAD_S``). Null-space motion, which the servos track
+        imperfectly, thus stays in proportion to the marker's own speed and changes without
+        steps, so it does not show as marker speed. Where the window changes faster than that
+        (close to both the base and the table) the gripper lags it and catches up on arrival.
         """
+        _, axis_now = self.ik.forward_m(self._q_target)
         want = self.ik.preferred_axis(self._sp_m)
-        angle = math.acos(float(np.clip(np.dot(self._axis_ref, want), -1.0, 1.0)))
+        angle = math.acos(float(np.clip(np.dot(axis_now, want), -1.0, 1.0)))
         if angle < AXIS_SETTLED_RAD:
-            return False
-        rate = MAX_AXIS_TURN_RAD_S * math.tanh(angle / (MAX_AXIS_TURN_RAD_S * AXIS_TURN_TIME_CONSTANT_S))
-        self._axis_ref = _turn_towards(self._axis_ref, want, rate * dt)
-        return True
+            return want
+        cap = max(MIN_AXIS_TURN_RAD_S, AXIS_TURN_PER_M * self._speed_m_s)
+        rate = cap * math.tanh(angle / (cap * AXIS_TRACK_TIME_S))
+        return _turn_towards(axis_now, want, rate * dt)
 
     def _advance_setpoint(self, dt: float) -> float:
         """Move the set-point one tick along the line to the goal (trapezoidal speed profile).
@@ -748,7 +766,9 @@ class ArmSim:
 
     # --- view -----------------------------------------------------------------------------
 
-    def geoms_for_view(self, include_objects: bool = False, include_table: bool = False) -> tuple[ViewGeom, ...]:
+    def geoms_for_view(
+        self, include_objects: bool = False, include_table: bool = False
+    ) -> tuple[ViewGeom, ...]:
         """Every visual geom of the arm (and optionally objects and table) with its current pose [cm].
 
         Visual geoms are those in groups 0-2 with non-zero alpha (the Menagerie keeps its
@@ -761,12 +781,8 @@ class ArmSim:
         quat = np.zeros(4)
         for g in range(m.ngeom):
             body = int(m.geom_bodyid[g])
-            if body == 0:
-                if not include_table:
-                    continue
-            elif body in object_bodies:
-                if not include_objects:
-                    continue
+            if (body == 0 and not include_table) or (body in object_bodies and not include_objects):
+                continue
             if m.geom_group[g] > 2:
                 continue
             rgba = self._geom_rgba(g)
