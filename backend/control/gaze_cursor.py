@@ -191,6 +191,10 @@ class GazeCursor:
         if self._goal_cm is None:
             return False
         state = self.arm.state()
+        if state.stopped:
+            # Stopped (emergency stop, watchdog): the old goal is void; what comes next is judged afresh.
+            self._goal_cm = None
+            return False
         if not state.moving and state.ee_xyz_cm.distance_to(self._goal_cm) <= self.arrival_tolerance_cm:
             self._log(ControlEvent(t_s, "arrived", "at the gaze target"))
             self._goal_cm = None

@@ -42,7 +42,7 @@ def _calibrate(system: VergenceSystem, participant_id: int) -> int:
     assert run is not None
     for _ in range(400):  # at most 200 s of simulated time
         system.step_sim(0.5)
-        if system.calibration_progress().state == "fitting":
+        if system.calibration_progress().state in ("fitting", "done", "failed"):
             break
     run.join(120.0)
     progress = system.calibration_progress()
