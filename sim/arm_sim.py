@@ -47,7 +47,7 @@ MAX_SPEED_CM_S = 20.0
 # (see setpoint_speed_cm_s); the governor holds the set-point while the measured speed is
 # above GOVERNOR_FRACTION of the limit.
 SETPOINT_SPEED_FRACTION = 0.95
-SPEED_MARGIN_CM_S = 0.4
+SPEED_MARGIN_CM_S = 0.8
 GOVERNOR_FRACTION = 0.97
 DEFAULT_ACCEL_CM_S2 = 100.0
 DEFAULT_CONTROL_HZ = 250.0
@@ -68,10 +68,10 @@ GRIPPER_STILL_M_S = 0.002
 MAX_JOINT_SPEED_RAD_S = math.pi
 # How the IK's approach axis follows the pitch window (ArmSim._secondary_axis): a lag of
 # AXIS_TRACK_TIME_S, turning at most AXIS_TURN_PER_M radians per metre the set-point travels
-# (the window's height law asks 3.5 rad/m) and at least MIN_AXIS_TURN_RAD_S when slow or still.
+# (the window's height law asks 3.5 rad/m), or HOLD_AXIS_TURN_RAD_S once the set-point holds.
 AXIS_TRACK_TIME_S = 0.05
 AXIS_TURN_PER_M = 5.0
-MIN_AXIS_TURN_RAD_S = 0.3
+HOLD_AXIS_TURN_RAD_S = 0.3
 AXIS_SETTLED_RAD = 1e-4
 # Width of the smooth minima/maxima that combine the pitch window's bounds [rad].
 PITCH_BLEND_RAD = 0.1
@@ -620,8 +620,8 @@ class ArmSim:
 
         The turn rate is ``cap x tanh(angle / (cap x AXIS_TRACK_TIME_S))``: a first-order lag
         of ``AXIS_TRACK_TIME_S`` where the window changes gently, saturating smoothly at
-        ``cap``, which grows with the set-point's speed (``AXIS_TURN_PER_M`` radians per metre
-        travelled, at least ``MIN_AXIS_TURN_RAD_S``). Null-space motion, which the servos track
+        ``cap``: ``AXIS_TURN_PER_M`` radians per metre the set-point travels while it moves,
+        ``HOLD_AXIS_TURN_RAD_S`` once it holds. Null-space motion, which the servos track
         imperfectly, thus stays in proportion to the marker's own speed and changes without
         steps, so it does not show as marker speed. Where the window changes faster than that
         (close to both the base and the table) the gripper lags it and catches up on arrival.
@@ -631,7 +631,8 @@ class ArmSim:
         angle = math.acos(float(np.clip(np.dot(axis_now, want), -1.0, 1.0)))
         if angle < AXIS_SETTLED_RAD:
             return want
-        cap = max(MIN_AXIS_TURN_RAD_S, AXIS_TURN_PER_M * self._speed_m_s)
+        holding = self._speed_m_s == 0.0 and bool(np.array_equal(self._sp_m, self._goal_m))
+        cap = HOLD_AXIS_TURN_RAD_S if holding else max(1e-3, AXIS_TURN_PER_M * self._speed_m_s)
         rate = cap * math.tanh(angle / (cap * AXIS_TRACK_TIME_S))
         return _turn_towards(axis_now, want, rate * dt)
 
