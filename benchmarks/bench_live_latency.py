@@ -70,6 +70,7 @@ def main() -> None:
         fixation_dispersion_px=c.fixation_dispersion_px,
         fixation_min_duration_s=c.fixation_min_duration_s,
     )
+    world.set_table()  # calibration took the objects off the table
     objects = sorted(world.object_positions_cm())
     all_ns: list[int] = []
     command_ns: list[int] = []
