@@ -2,24 +2,34 @@
 
 ``ArmSim`` is what a simulated ``ArmDevice`` wraps. It owns one ``MjModel``/``MjData`` and moves
 the arm's end point (the ``marker`` site at the gripper centre) the way the real WidowX is
-commanded: a Cartesian goal and a speed limit. Every control tick (250 Hz by default) the
-Cartesian set-point advances along the straight line to the goal at no more than the commanded
-speed (trapezoidal: accelerates and brakes at ``accel_cm_s2``); a damped-least-squares IK turns it
-into joint targets for the position servos. The servos are critically damped, so the measured
-end point lags the set-point without outrunning it; ``set_goal`` additionally keeps the set-point
-at ``SETPOINT_SPEED_FRACTION`` of the limit so that the measured speed stays under it when the
-dynamics couple joints (measured by the tests).
+commanded: a Cartesian goal and a speed limit. Every control tick (250 Hz by default):
 
-The IK (``DlsIk``) runs on its own ``MjData``: solving never disturbs the physics state. It works
-for any serial arm whose actuated hinges are listed in ``ArmModel`` (the 5-DOF builtin, the
-6-DOF Menagerie WidowX): priority 1 is the marker position, priority 2 (in the null space of 1)
-a preferred gripper pitch (approach axis pointing forward and down, radially away from the base)
-and keeping roll joints near zero. Joint limits are respected by clamping the joints that would
-cross them and re-solving with the others (a small active set).
+1. The Cartesian set-point advances along the straight line to the goal (trapezoidal: it
+   accelerates and brakes at ``accel_cm_s2``), at ``setpoint_speed_cm_s(limit)``: the limit less
+   a margin for tracking. A governor holds the set-point while the measured marker is above
+   ``GOVERNOR_FRACTION`` of the limit.
+2. A damped-least-squares IK (``DlsIk``) turns it into joint targets: priority 1 the marker
+   position, priority 2 (in the null space of 1) the approach axis of a pitch window
+   (``DlsIk.pitch_for``: forward and down, level near the table, steeper near the base, less
+   steep far and high) and roll joints near zero. Joint limits are respected by pinning the
+   joints that would cross them and re-solving with the others (a small active set). The IK
+   runs on its own ``MjData``, so solving never disturbs the physics state, and works for any
+   serial arm listed by ``ArmModel`` (the 5-DOF builtin, the 6-DOF Menagerie WidowX).
+3. Lag equalisation: the joints with quicker servos get their targets through a first-order
+   filter, so every joint lags the IK by about the same time and the marker keeps to the line.
+
+Why the margin, the governor and the smoothness rules (measured, see tests/sim): a position
+servo lags a moving target, and joints that lag differently, null-space motion that changes
+abruptly, and static friction breaking away (0.1 N m per joint) all let the measured marker
+briefly outrun the set-point; each rule removes one of these. Residual: a slow move (< 3 cm/s)
+that starts where a joint sits at its limit or near both base and table (the work volume's
+floor at y = 20 cm) can touch or slightly pass the limit (measured: +0.1 cm/s at 1 cm/s) for some
+tens of ms, when a joint breaks away.
 
 Units: centimetres and the world frame of ``backend.types`` at every public method (``*_cm``),
-seconds of simulated time (``*_s``), radians for joints (``*_rad``). MuJoCo's metres stay inside.
-Single-threaded by design; the device wrapper adds the locks.
+seconds of simulated time (``*_s``), radians for joints (``*_rad``); ``geoms_for_view`` reports
+centimetres too. MuJoCo's metres stay inside. Single-threaded by design; the device wrapper adds
+the locks. Deterministic: queries never change the physics, and ``step(n)`` equals n x ``step(1)``.
 """
 
 from __future__ import annotations
@@ -508,8 +518,8 @@ class ArmSim:
                 self._control_tick()
             mujoco.mj_step(self.model, self.data)
             self._steps += 1
-        if n > 0:
             self._fresh = False
+        if n > 0:
             self._check_warnings()
 
     def advance(self, dt_s: float) -> None:

@@ -381,3 +381,16 @@ def test_simulation_is_deterministic(monkeypatch: pytest.MonkeyPatch) -> None:
         return sim.joint_positions() + tuple(sim.marker_xyz_cm())
 
     assert run() == run()
+
+
+def test_stepping_in_batches_equals_stepping_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    arm = _model("builtin", monkeypatch)
+
+    def run(batch: int) -> tuple[float, ...]:
+        sim = ArmSim(arm)
+        sim.set_goal(Vec3(-10.0, 35.0, 20.0), max_speed_cm_s=20.0)
+        for _ in range(600 // batch):
+            sim.step(batch)
+        return sim.joint_positions()
+
+    assert run(1) == run(6) == run(600)
