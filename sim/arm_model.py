@@ -21,6 +21,12 @@ the Menagerie model when ``MENAGERIE_ROOT`` names a folder holding ``trossen_wx2
 package's cache already holds it (``Cache().is_cached``; both checks do no network I/O).
 An explicit ``"menagerie"`` does try to download, and raises ``DeviceError`` if that fails.
 
+Reach: ``ArmModel.reach_volume`` is what each model reaches cleanly (corners and centre tested):
+the builtin model the whole ``DEFAULT_WORK_VOLUME`` (z from 1 cm); the Menagerie model from
+z = 2 cm, as its bulkier gripper meshes touch the table below that. Near the base on the table
+(x ~ 0, y ~ 20, z < 2 cm) no WidowX geometry fits: a level gripper puts the wrist into the base,
+a pitched one puts the fingertips into the table; the IK gets within ~0.5 cm there.
+
 World frame and units: MuJoCo works in metres; every ``*_cm`` value here is centimetres in the
 world frame of ``backend.types`` (x right, y towards the participant, z up; table top z = 0, arm
 base at the origin).

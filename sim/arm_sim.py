@@ -164,6 +164,13 @@ def _m(v: tuple[float, float, float]) -> FloatArray:
     return np.array([v[0], v[1], v[2]], dtype=np.float64) / 100.0
 
 
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product of two 3-vectors (np.cross costs ~30 us of axis handling per call)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]], dtype=np.float64
+    )
+
+
 def _smin(a: float, b: float, width: float) -> float:
     """Smooth minimum: never above ``min(a, b)``, within ``width / 2`` of it, no kink."""
     return 0.5 * (a + b - math.sqrt((a - b) ** 2 + width * width))
@@ -180,14 +187,14 @@ def _turn_towards(a: FloatArray, b: FloatArray, max_angle_rad: float) -> FloatAr
     angle = math.acos(cos)
     if angle <= max_angle_rad:
         return b
-    axis = np.cross(a, b)
+    axis = _cross(a, b)
     norm = float(np.linalg.norm(axis))
     if norm < 1e-12:
         return b  # opposite or equal: no unique turn, let the solver go straight for b
     axis /= norm
     t = max_angle_rad
     # Rodrigues rotation of a about axis (a is perpendicular to axis by construction).
-    return a * math.cos(t) + np.cross(axis, a) * math.sin(t)
+    return a * math.cos(t) + _cross(axis, a) * math.sin(t)
 
 
 class DlsIk:
@@ -348,7 +355,7 @@ class DlsIk:
             site = self.arm.marker_site_id
             e_p = target_m - self._data.site_xpos[site]
             a = self._data.site_xmat[site].reshape(3, 3)[:, 0]
-            e_o = np.cross(a, d_axis)
+            e_o = _cross(a, d_axis)
             e_p_norm = float(np.linalg.norm(e_p))
             e_o_norm = float(np.linalg.norm(e_o))
             if e_p_norm < tol_m and e_o_norm < pitch_tol_rad:
@@ -365,7 +372,7 @@ class DlsIk:
             self._fk(q)
             site = self.arm.marker_site_id
             e_p_norm = float(np.linalg.norm(target_m - self._data.site_xpos[site]))
-            e_o_norm = float(np.linalg.norm(np.cross(self._data.site_xmat[site].reshape(3, 3)[:, 0], d_axis)))
+            e_o_norm = float(np.linalg.norm(_cross(self._data.site_xmat[site].reshape(3, 3)[:, 0], d_axis)))
         return IkResult(
             qpos_rad=q,
             position_error_cm=e_p_norm * 100.0,
