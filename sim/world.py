@@ -19,6 +19,7 @@ from typing import Literal
 import mujoco
 
 from backend.clock import SimClock
+from backend.errors import NotFoundError
 from backend.types import BinocularSample, MarkerSample, Vec3
 from sim.arm_sim import ArmSim
 from sim.participant import SimParticipant
@@ -70,8 +71,6 @@ class SimWorld:
                 return
             self._point = None
             if target is not None and target != "marker" and target not in self.arm.object_positions_cm():
-                from backend.errors import NotFoundError
-
                 names = ", ".join(sorted(self.arm.object_positions_cm()))
                 raise NotFoundError(f"no object called {target!r} in the simulated scene; choose one of: {names}")
             self._attending = target

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from backend.calibration.collection import CalibrationPoints
 from backend.calibration.evaluation import evaluate_fixations, evaluate_split
 from backend.calibration.model import CalibrationData, FitOptions, fit_calibration, fit_points, select_points
 from backend.calibration.trajectory import FixationWindow
@@ -194,7 +193,6 @@ def _json_safe(value: Any) -> Any:
 
 
 __all__ = [
-    "CalibrationPoints",
     "CalibrationRecording",
     "FitProgress",
     "FitResult",

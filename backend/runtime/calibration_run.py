@@ -39,8 +39,11 @@ log = logging.getLogger(__name__)
 
 # The arm must be within this of the trajectory's start before the path begins [cm].
 _START_TOLERANCE_CM = 1.0
-# The marker may run ahead of its set-point stream by no more than this factor of the path's peak speed.
+# The arm's speed cap while following the path, as a multiple of the path's own peak speed:
+# enough room to keep up with the streamed set-points, not enough to lunge after a stall.
 _SPEED_HEADROOM = 1.5
+# What the progress display counts towards (paper 000 sec. III: 500-1500 points per calibration).
+_TARGET_POINTS = 1000
 _PROGRESS_WEIGHTS = {"preparing": 0.05, "trajectory": 0.65, "validation": 0.2, "fitting": 0.1}
 
 INSTRUCTIONS = {
@@ -110,7 +113,7 @@ class CalibrationRun:
         self._message = ""
         self._calibration_id: int | None = None
         self._fit_progress = FitProgress("waiting", 0.0)
-        self._collector = CalibrationCollector(target_points=1000)
+        self._collector = CalibrationCollector(target_points=_TARGET_POINTS)
         self._eye: list[BinocularSample] = []
         self._marker: list[MarkerSample] = []
         self._validation_eye: list[BinocularSample] = []
