@@ -21,7 +21,7 @@ from typing import Protocol
 from backend.control.intents import MoveTo
 from backend.control.safety import Approved, SafetySupervisor
 from backend.devices import ArmDevice
-from backend.gaze.dwell import DwellFixationDetector
+from backend.gaze.binocular import BinocularDwellDetector
 from backend.gaze.events import Blink, Fixation, Wink
 from backend.gaze.wink import WinkDetector
 from backend.types import ArmCommand, BinocularSample, GazePoint, GripperState, PupilObs, Vec3
@@ -70,6 +70,7 @@ class GazeCursor:
         supervisor: SafetySupervisor,
         arm: ArmDevice,
         *,
+        gaze_rate_hz: float = 120.0,
         fixation_dispersion_px: float = 15.0,
         fixation_min_duration_s: float = 0.25,
         wink_min_s: float = 0.2,
@@ -80,7 +81,7 @@ class GazeCursor:
         self.mapper = mapper
         self.supervisor = supervisor
         self.arm = arm
-        self.dwell = DwellFixationDetector(fixation_dispersion_px, fixation_min_duration_s)
+        self.dwell = BinocularDwellDetector(gaze_rate_hz, fixation_dispersion_px, fixation_min_duration_s)
         self.winks = WinkDetector(wink_min_s, wink_max_s)
         self.min_move_cm = min_move_cm
         self.arrival_tolerance_cm = arrival_tolerance_cm

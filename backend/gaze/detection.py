@@ -130,7 +130,12 @@ class DwellParams:
 
 
 Params = BestParams | IvtParams | IdtParams | DwellParams
-_DEFAULTS: dict[str, type[Params]] = {"best": BestParams, "ivt": IvtParams, "idt": IdtParams, "dwell": DwellParams}
+_DEFAULTS: dict[str, type[Params]] = {
+    "best": BestParams,
+    "ivt": IvtParams,
+    "idt": IdtParams,
+    "dwell": DwellParams,
+}
 
 
 def default_params(method: Method) -> Params:
@@ -221,9 +226,18 @@ class DetectorConfig:
     def ring_size(self, par: NDArray[np.float64]) -> int:
         """A power of two well above the longest look-ahead any stage needs."""
         lag = (
-            par[K.P_VEL_HALF] + par[K.P_BLINK_MIN] + par[K.P_BLINK_PAD] + par[K.P_SAC_MAX]
-            + par[K.P_PSO_WINDOW] + par[K.P_PURS_HALF] + par[K.P_PURS_MIN] + par[K.P_FIX_MIN]
-            + par[K.P_IVT_FIX_MIN] + par[K.P_IVT_SAC_MIN] + par[K.P_IDT_WINDOW] + par[K.P_ADAPT_WINDOW]
+            par[K.P_VEL_HALF]
+            + par[K.P_BLINK_MIN]
+            + par[K.P_BLINK_PAD]
+            + par[K.P_SAC_MAX]
+            + par[K.P_PSO_WINDOW]
+            + par[K.P_PURS_HALF]
+            + par[K.P_PURS_MIN]
+            + par[K.P_FIX_MIN]
+            + par[K.P_IVT_FIX_MIN]
+            + par[K.P_IVT_SAC_MIN]
+            + par[K.P_IDT_WINDOW]
+            + par[K.P_ADAPT_WINDOW]
         )
         ring = 1024
         while ring < 4 * lag:
@@ -286,6 +300,17 @@ class StreamingDetector:
     @property
     def max_delay_samples(self) -> int:
         return self._ring // 4
+
+    @property
+    def dwell_progress(self) -> float:
+        """idt/dwell: the share of the window held since the last break (0..1), a live
+        hint for a progress display; 0 for the other methods."""
+        if self.config.method not in ("idt", "dwell"):
+            return 0.0
+        if self._ist[K.IS_D_FIX] == 1:
+            return 1.0
+        window = self._par[K.P_IDT_WINDOW]
+        return float(min(1.0, (self._ist[K.IS_N] - self._ist[K.IS_D_START]) / window))
 
     @property
     def n_pushed(self) -> int:

@@ -144,7 +144,9 @@ IB_E = 8  # interval end (exclusive) once known, else -1
 N_IB = 9
 
 
-def new_state(par: NDArray[np.float64], ring: int) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+def new_state(
+    par: NDArray[np.float64], ring: int
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
     """Fresh state for a kernel; ``ring`` must be a power of two."""
     if ring & (ring - 1):
         raise ValueError("ring must be a power of two")
@@ -181,7 +183,16 @@ def _to_angle(x: float, y: float, par: NDArray[np.float64]) -> tuple[float, floa
 
 
 @njit(cache=True)
-def _store(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], par: NDArray[np.float64], t: float, x: float, y: float, valid: bool) -> int:
+def _store(
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    par: NDArray[np.float64],
+    t: float,
+    x: float,
+    y: float,
+    valid: bool,
+) -> int:
     n = ist[IS_N]
     m = ist[IS_MASK]
     k = n & m
@@ -200,7 +211,9 @@ def _store(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64
 
 
 @njit(cache=True)
-def _blink_stage(ist: NDArray[np.int64], ib: NDArray[np.int64], par: NDArray[np.float64], final: bool) -> None:
+def _blink_stage(
+    ist: NDArray[np.int64], ib: NDArray[np.int64], par: NDArray[np.float64], final: bool
+) -> None:
     """Data loss of at least ``P_BLINK_MIN`` samples is a blink, padded each side by
     ``P_BLINK_PAD`` (the lid moves before the pupil is lost and after it is found);
     shorter loss is UNKNOWN. Decides samples older than pad + min, all when final."""
@@ -286,7 +299,13 @@ def _speed_at(fb: NDArray[np.float64], ib: NDArray[np.int64], m: int, j: int, h:
 
 
 @njit(cache=True)
-def _speed_stage(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], par: NDArray[np.float64], final: bool) -> None:
+def _speed_stage(
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    par: NDArray[np.float64],
+    final: bool,
+) -> None:
     n = ist[IS_N]
     m = ist[IS_MASK]
     h = int(par[P_VEL_HALF])
@@ -302,7 +321,9 @@ def _speed_stage(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np
 
 
 @njit(cache=True)
-def _adapt_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], par: NDArray[np.float64]) -> None:
+def _adapt_stage(
+    fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], par: NDArray[np.float64]
+) -> None:
     """Noise-adaptive thresholds (option): every block, low = max(fixed low, k * noise)
     with the noise level the median absolute speed of the most recent window of
     fixation-like (below fixed high) samples, scaled to an sd (x 1.4826), as in the
@@ -338,7 +359,14 @@ def _adapt_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np
 
 
 @njit(cache=True)
-def _saccade_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], par: NDArray[np.float64], final: bool) -> None:
+def _saccade_stage(
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    par: NDArray[np.float64],
+    final: bool,
+) -> None:
     """A saccade is a run of speed above LOW that reaches HIGH within its first
     ``P_SAC_ONSET_MAX`` samples and lasts ``P_SAC_MIN`` to ``P_SAC_MAX`` samples: the
     peak finds it, the lower threshold places its on- and offset (the two-threshold
@@ -393,7 +421,13 @@ def _saccade_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[
 
 
 @njit(cache=True)
-def _composite_stage(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], par: NDArray[np.float64], final: bool) -> None:
+def _composite_stage(
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    par: NDArray[np.float64],
+    final: bool,
+) -> None:
     """Blink over saccade over PSO; no velocity -> UNKNOWN; the rest is intersaccadic.
     PSO: from a saccade's offset, up to the last sample faster than ``P_PSO_LOW`` within
     ``P_PSO_WINDOW`` samples (glissades last 10-40 ms: Nystrom & Holmqvist 2010)."""
@@ -448,7 +482,13 @@ def _composite_stage(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArra
 
 
 @njit(cache=True)
-def _prefix_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], final: bool) -> None:
+def _prefix_stage(
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    final: bool,
+) -> None:
     """Running sums over each intersaccadic interval (relative to its first sample), so
     any window inside it is a difference of two prefixes; intervals are closed (their
     end written to every sample) when a non-intersaccadic sample arrives."""
@@ -502,7 +542,13 @@ def _window_sum(fb: NDArray[np.float64], m: int, q: int, a: int, lo: int, hi: in
 
 
 @njit(cache=True)
-def _pursuit_stage(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], par: NDArray[np.float64], final: bool) -> None:
+def _pursuit_stage(
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    par: NDArray[np.float64],
+    final: bool,
+) -> None:
     """Fixation or pursuit for each intersaccadic sample, from a straight-line fit of
     position over time in a window around it, clipped to its interval: pursuit moves
     steadily (fitted speed above ``P_PURS_SPEED`` with the line explaining at least
@@ -557,7 +603,19 @@ def _pursuit_stage(ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[
 
 
 @njit(cache=True)
-def _min_run_stage(ist: NDArray[np.int64], ib: NDArray[np.int64], s0: int, src: int, dst: int, avail: int, label: int, min_len: int, replacement: int, needs_neighbour: bool, final: bool) -> int:
+def _min_run_stage(
+    ist: NDArray[np.int64],
+    ib: NDArray[np.int64],
+    s0: int,
+    src: int,
+    dst: int,
+    avail: int,
+    label: int,
+    min_len: int,
+    replacement: int,
+    needs_neighbour: bool,
+    final: bool,
+) -> int:
     """Runs of ``label`` shorter than ``min_len`` become ``replacement``; with
     ``needs_neighbour`` only if a neighbour of the run is ``replacement`` (the others
     being edges of the interval), so a short fixation between two pursuits joins them
@@ -603,7 +661,18 @@ def _min_run_stage(ist: NDArray[np.int64], ib: NDArray[np.int64], s0: int, src: 
 
 
 @njit(cache=True)
-def best_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], t: float, x: float, y: float, valid: bool, final: bool) -> int:
+def best_push(
+    par: NDArray[np.float64],
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    t: float,
+    x: float,
+    y: float,
+    valid: bool,
+    final: bool,
+) -> int:
     """Push one sample (``final``: push nothing, finish the recording). Returns the number
     of samples whose labels are final (read them from ``ib[IB_LABEL]``)."""
     if not final:
@@ -615,7 +684,9 @@ def best_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np
     _composite_stage(ist, fb, ib, par, final)
     _prefix_stage(fs, ist, fb, ib, final)
     _pursuit_stage(ist, fb, ib, par, final)
-    done = _min_run_stage(ist, ib, IS_M1, IB_P, IB_Q, ist[IS_P_DONE], PURS, int(par[P_PURS_MIN]), FIX, False, final)
+    done = _min_run_stage(
+        ist, ib, IS_M1, IB_P, IB_Q, ist[IS_P_DONE], PURS, int(par[P_PURS_MIN]), FIX, False, final
+    )
     done = _min_run_stage(ist, ib, IS_M2, IB_Q, IB_LABEL, done, FIX, int(par[P_FIX_MIN]), PURS, True, final)
     ist[IS_EMITTED] = done
     return done
@@ -627,7 +698,13 @@ def best_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np
 
 
 @njit(cache=True)
-def _hysteresis_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], par: NDArray[np.float64]) -> None:
+def _hysteresis_stage(
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    par: NDArray[np.float64],
+) -> None:
     """Paper 001 sec. II-A: fixation below 100 deg/s, saccade above 300 deg/s; "the band
     between keeps the previous state" (the issue's reading of the two thresholds)."""
     m = ist[IS_MASK]
@@ -655,7 +732,18 @@ def _hysteresis_stage(fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArr
 
 
 @njit(cache=True)
-def ivt_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], t: float, x: float, y: float, valid: bool, final: bool) -> int:
+def ivt_push(
+    par: NDArray[np.float64],
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    t: float,
+    x: float,
+    y: float,
+    valid: bool,
+    final: bool,
+) -> int:
     if not final:
         _store(ist, fb, ib, par, t, x, y, valid)
     _blink_stage(ist, ib, par, final)
@@ -664,8 +752,12 @@ def ivt_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np.
     _hysteresis_stage(fs, ist, fb, ib, par)
     # Saccades shorter than the minimum are noise: fixation. Fixations shorter than the
     # minimum are no fixation group (paper 001 collapses only lasting ones): unknown.
-    done = _min_run_stage(ist, ib, IS_M1, IB_P, IB_Q, ist[IS_C_DONE], SAC, int(par[P_IVT_SAC_MIN]), FIX, False, final)
-    done = _min_run_stage(ist, ib, IS_M2, IB_Q, IB_LABEL, done, FIX, int(par[P_IVT_FIX_MIN]), UNKNOWN, False, final)
+    done = _min_run_stage(
+        ist, ib, IS_M1, IB_P, IB_Q, ist[IS_C_DONE], SAC, int(par[P_IVT_SAC_MIN]), FIX, False, final
+    )
+    done = _min_run_stage(
+        ist, ib, IS_M2, IB_Q, IB_LABEL, done, FIX, int(par[P_IVT_FIX_MIN]), UNKNOWN, False, final
+    )
     ist[IS_EMITTED] = done
     return done
 
@@ -701,7 +793,18 @@ def _range_add(fb: NDArray[np.float64], x: float, y: float) -> None:
 
 
 @njit(cache=True)
-def idt_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], t: float, x: float, y: float, valid: bool, final: bool) -> int:
+def idt_push(
+    par: NDArray[np.float64],
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    t: float,
+    x: float,
+    y: float,
+    valid: bool,
+    final: bool,
+) -> int:
     """I-DT: a window of the minimum duration whose dispersion is within the threshold is
     a fixation, extended while it stays within; otherwise its first sample is a saccade
     and the window slides on. Lost samples (blink or unknown) break windows."""
@@ -765,7 +868,19 @@ def idt_push(par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np.
 
 
 @njit(cache=True)
-def run_offline(push_id: int, par: NDArray[np.float64], fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], ib: NDArray[np.int64], t: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64], valid: NDArray[np.bool_], out: NDArray[np.int8]) -> None:
+def run_offline(
+    push_id: int,
+    par: NDArray[np.float64],
+    fs: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    fb: NDArray[np.float64],
+    ib: NDArray[np.int64],
+    t: NDArray[np.float64],
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    out: NDArray[np.int8],
+) -> None:
     """The offline detector: the online push for every sample, in one compiled loop,
     copying each label out of the ring as it becomes final."""
     m = ist[IS_MASK]
@@ -774,11 +889,44 @@ def run_offline(push_id: int, par: NDArray[np.float64], fs: NDArray[np.float64],
     for i in range(n + 1):
         final = i == n
         if push_id == 0:
-            done = best_push(par, fs, ist, fb, ib, t[min(i, n - 1)], x[min(i, n - 1)], y[min(i, n - 1)], valid[min(i, n - 1)] if n else False, final)
+            done = best_push(
+                par,
+                fs,
+                ist,
+                fb,
+                ib,
+                t[min(i, n - 1)],
+                x[min(i, n - 1)],
+                y[min(i, n - 1)],
+                valid[min(i, n - 1)] if n else False,
+                final,
+            )
         elif push_id == 1:
-            done = ivt_push(par, fs, ist, fb, ib, t[min(i, n - 1)], x[min(i, n - 1)], y[min(i, n - 1)], valid[min(i, n - 1)] if n else False, final)
+            done = ivt_push(
+                par,
+                fs,
+                ist,
+                fb,
+                ib,
+                t[min(i, n - 1)],
+                x[min(i, n - 1)],
+                y[min(i, n - 1)],
+                valid[min(i, n - 1)] if n else False,
+                final,
+            )
         else:
-            done = idt_push(par, fs, ist, fb, ib, t[min(i, n - 1)], x[min(i, n - 1)], y[min(i, n - 1)], valid[min(i, n - 1)] if n else False, final)
+            done = idt_push(
+                par,
+                fs,
+                ist,
+                fb,
+                ib,
+                t[min(i, n - 1)],
+                x[min(i, n - 1)],
+                y[min(i, n - 1)],
+                valid[min(i, n - 1)] if n else False,
+                final,
+            )
         while copied < done:
             out[copied] = ib[IB_LABEL, copied & m]
             copied += 1

@@ -251,6 +251,7 @@ class VergenceSystem:
                 model,
                 self.supervisor,
                 self.arm,
+                gaze_rate_hz=self.gaze.nominal_rate_hz,
                 fixation_dispersion_px=c.fixation_dispersion_px,
                 fixation_min_duration_s=c.fixation_min_duration_s,
                 wink_min_s=c.wink_min_s,

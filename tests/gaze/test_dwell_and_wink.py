@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.gaze.dwell import DwellFixationDetector
+from backend.gaze.binocular import BinocularDwellDetector
 from backend.gaze.events import Blink, Fixation, Wink
 from backend.gaze.wink import WinkDetector
 from backend.types import BinocularSample, PupilObs
@@ -27,7 +27,7 @@ def test_a_still_gaze_fires_once_after_the_dwell_time() -> None:
         _sample(i / RATE_HZ, *(100 + rng.normal(0, 1.0, 4)))  # 1 px jitter, well under 15 px
         for i in range(int(2.0 * RATE_HZ))
     ]
-    events = _run(DwellFixationDetector(15.0, 0.25), samples)
+    events = _run(BinocularDwellDetector(RATE_HZ, 15.0, 0.25), samples)
     assert len(events) == 1, "a long stare must be one command, not many"
     fix = events[0]
     assert isinstance(fix, Fixation)
@@ -43,13 +43,13 @@ def test_scanning_gaze_never_fires() -> None:
         k = int(t / 0.15)
         x = 60.0 + 40.0 * (k % 4)
         samples.append(_sample(t, x, 100, x - 10, 100))
-    assert _run(DwellFixationDetector(15.0, 0.25), samples) == []
+    assert _run(BinocularDwellDetector(RATE_HZ, 15.0, 0.25), samples) == []
 
 
 def test_a_new_fixation_after_a_saccade_fires_again() -> None:
     samples = [_sample(i / RATE_HZ, 100, 100, 90, 100) for i in range(60)]
     samples += [_sample((60 + i) / RATE_HZ, 160, 120, 150, 120) for i in range(60)]
-    events = _run(DwellFixationDetector(15.0, 0.25), samples)
+    events = _run(BinocularDwellDetector(RATE_HZ, 15.0, 0.25), samples)
     assert len(events) == 2
     assert events[1].left_px == pytest.approx((160, 120))
 
@@ -58,7 +58,7 @@ def test_a_blink_breaks_the_dwell() -> None:
     samples = [_sample(i / RATE_HZ, 100, 100, 90, 100) for i in range(20)]  # 160 ms
     samples += [_sample((20 + i) / RATE_HZ, 0, 0, 0, 0, left=False, right=False) for i in range(10)]
     samples += [_sample((30 + i) / RATE_HZ, 100, 100, 90, 100) for i in range(20)]  # 160 ms again
-    assert _run(DwellFixationDetector(15.0, 0.25), samples) == []
+    assert _run(BinocularDwellDetector(RATE_HZ, 15.0, 0.25), samples) == []
 
 
 def _eye_stream(closed_left: tuple[float, float] | None, closed_right: tuple[float, float] | None, n: int = 240):
