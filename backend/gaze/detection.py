@@ -8,7 +8,7 @@ Methods (``Method``):
             saccade > 300 deg/s, the band between keeps the previous state.
   ``idt``   dispersion threshold (Salvucci & Goldberg 2000, ETRA: 1 deg over 100 ms).
   ``dwell`` paper 000: spread <= 15 px for >= 250 ms (the per-axis range, as its
-            pupil-dispersion fixation rule).
+            pupil-dispersion fixation rule; 1 deg when the input is in angles).
 
 Units: ``Units.screen(...)`` converts screen pixels to degrees of visual angle (flat
 screen, eye on its centre normal); ``Units.degrees()`` takes x, y as angles already
@@ -123,10 +123,17 @@ class IdtParams:
 
 @dataclass(frozen=True)
 class DwellParams:
-    spread: float = 15.0  # paper 000: 15 px per axis (in the input's unit)
+    # Paper 000: 15 px per axis, in eye-camera pixels. None: 15 for pixel input, 1 deg for
+    # angles (a 15 px pupil spread is about 1.5-3 deg of eye rotation at GT3D's scale).
+    spread: float | None = None
     dwell_ms: float = 250.0  # paper 000: 250 ms
     blink_min_ms: float = 30.0
     blink_pad_ms: float = 20.0
+
+    def spread_for(self, units: Units) -> float:
+        if self.spread is not None:
+            return self.spread
+        return 15.0 if units.kind == "px" else 1.0
 
 
 Params = BestParams | IvtParams | IdtParams | DwellParams
@@ -161,6 +168,8 @@ class DetectorConfig:
         p = self.resolved_params
         for f in fields(p):
             v = getattr(p, f.name)
+            if v is None:
+                continue
             if not (math.isfinite(v) and v >= 0):
                 raise InputDataError(f"parameter {f.name} must be a non-negative number, got {v}")
 
@@ -219,7 +228,7 @@ class DetectorConfig:
             par[K.P_IDT_RANGE_METRIC] = 0.0
         else:
             par[K.P_IDT_WINDOW] = self.samples(p.dwell_ms)
-            par[K.P_IDT_DISPERSION] = p.spread
+            par[K.P_IDT_DISPERSION] = p.spread_for(u)
             par[K.P_IDT_RANGE_METRIC] = 1.0
         return par
 
