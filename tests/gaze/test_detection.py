@@ -23,7 +23,7 @@ from backend.gaze.labels import EventLabel
 from tests.gaze.synthetic import Trace, free_viewing
 
 
-def _online(config: DetectorConfig, t, x, y, valid) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _online(config: DetectorConfig, t, x, y, valid) -> np.ndarray:
     det = StreamingDetector(config)
     got: list[tuple[int, int]] = []
     for i in range(len(t)):

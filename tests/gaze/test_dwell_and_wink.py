@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,9 @@ from backend.types import BinocularSample, PupilObs
 RATE_HZ = 120.0
 
 
-def _sample(t: float, lx: float, ly: float, rx: float, ry: float, left: bool = True, right: bool = True) -> BinocularSample:
+def _sample(
+    t: float, lx: float, ly: float, rx: float, ry: float, left: bool = True, right: bool = True
+) -> BinocularSample:
     lo = PupilObs(lx, ly, True) if left else PupilObs.lost()
     ro = PupilObs(rx, ry, True) if right else PupilObs.lost()
     return BinocularSample(t, lo, ro)
@@ -61,7 +65,9 @@ def test_a_blink_breaks_the_dwell() -> None:
     assert _run(BinocularDwellDetector(RATE_HZ, 15.0, 0.25), samples) == []
 
 
-def _eye_stream(closed_left: tuple[float, float] | None, closed_right: tuple[float, float] | None, n: int = 240):
+def _eye_stream(
+    closed_left: tuple[float, float] | None, closed_right: tuple[float, float] | None, n: int = 240
+):
     out = []
     for i in range(n):
         t = i / RATE_HZ
@@ -103,3 +109,27 @@ def test_a_wink_survives_a_dropped_frame_of_the_open_eye() -> None:
 def test_a_blink_during_a_wink_spoils_it() -> None:
     events = _run(WinkDetector(0.2, 0.8), _eye_stream((0.5, 0.9), (0.6, 0.75)))
     assert not any(isinstance(e, Wink) for e in events)
+
+
+def test_a_collapsed_pupil_counts_as_a_closed_eye() -> None:
+    """A lid far down leaves a sliver the detector still fits: the diameter tells."""
+
+    def obs(d: float) -> PupilObs:
+        return PupilObs(100.0, 100.0, True, 1.0, d)
+
+    stream = []
+    for i in range(240):
+        t = i / RATE_HZ
+        # Left pupil 40 px, slowly varying; from 0.5 s to 0.9 s only an 8 px sliver is found.
+        left = obs(8.0) if 0.5 <= t < 0.9 else obs(40.0 + 2.0 * np.sin(t))
+        stream.append(BinocularSample(t, left, obs(38.0)))
+    events = _run(WinkDetector(0.2, 0.8), stream)
+    assert len(events) == 1 and isinstance(events[0], Wink) and events[0].eye == "left"
+    # Both slivers at once: a blink.
+    both = [BinocularSample(s.t_s, s.left, obs(8.0) if 0.5 <= s.t_s < 0.9 else s.right) for s in stream]
+    assert [type(e) for e in _run(WinkDetector(0.2, 0.8), both)] == [Blink]
+    # Trackers without diameters (NaN) fall back to validity alone.
+    assert (
+        _run(WinkDetector(0.2, 0.8), [BinocularSample(s.t_s, obs(math.nan), obs(math.nan)) for s in stream])
+        == []
+    )
