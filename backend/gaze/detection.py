@@ -254,6 +254,33 @@ class DetectorConfig:
         return ring
 
 
+def directions_to_angles(
+    directions: ArrayLike,
+    forward: tuple[float, float, float] = (0.0, -1.0, 0.0),
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Azimuth and elevation [deg] of 3-D gaze directions (n, 3), e.g. from the cyclopean
+    eye to the calibrated 3-D gaze point, for ``Units.degrees()``. The defaults are the
+    world frame's: the participant faces -y, z is up; azimuth is positive to the
+    participant's right. Zero-length directions give NaN (treat as data loss)."""
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(forward, dtype=np.float64)
+    u = np.asarray(up, dtype=np.float64)
+    if abs(float(np.dot(f, u))) > 1e-9 or np.linalg.norm(f) == 0 or np.linalg.norm(u) == 0:
+        raise InputDataError("forward and up must be non-zero and perpendicular")
+    f = f / np.linalg.norm(f)
+    u = u / np.linalg.norm(u)
+    right = np.cross(f, u)
+    a = d @ f
+    b = d @ right
+    c = d @ u
+    with np.errstate(invalid="ignore"):
+        zero = np.linalg.norm(d, axis=1) == 0
+        az = np.where(zero, np.nan, np.degrees(np.arctan2(b, a)))
+        el = np.where(zero, np.nan, np.degrees(np.arctan2(c, np.hypot(a, b))))
+    return az, el
+
+
 _PUSH_ID = {"best": 0, "ivt": 1, "idt": 2, "dwell": 2}
 
 

@@ -193,3 +193,15 @@ def test_bad_input_is_refused_with_a_reason() -> None:
     with pytest.raises(RuntimeError):
         det.push(1.0, 0.0, 0.0)
     assert len(label_samples(DetectorConfig("best", 500.0), [], [], [])) == 0
+
+
+def test_3d_gaze_directions_become_angles() -> None:
+    from backend.gaze.detection import directions_to_angles
+
+    # Facing -y with z up: straight ahead is (0, 0); the participant's right is -x.
+    az, el = directions_to_angles([[0, -1, 0], [-1, -1, 0], [0, -1, 1], [0, 0, 0]])
+    np.testing.assert_allclose(az[:3], [0.0, 45.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(el[:3], [0.0, 0.0, 45.0], atol=1e-12)
+    assert np.isnan(az[3]) and np.isnan(el[3])
+    with pytest.raises(InputDataError):
+        directions_to_angles([[0, -1, 0]], forward=(0, -1, 0), up=(0, -1, 0))
