@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-BENCHMARKS = ("benchmarks.bench_calibration", "benchmarks.bench_live_latency")
+BENCHMARKS = ("benchmarks.bench_calibration", "benchmarks.bench_live_latency", "benchmarks.bench_events")
 
 
 def main() -> int:
