@@ -78,7 +78,7 @@ def rows() -> list[Row]:
 
     return [
         Row("best", cfg("best")),
-        Row("best adaptive k=6", cfg("best", BestParams(adaptive_k=6))),
+        Row("best adaptive (NH 2010)", cfg("best", BestParams(adaptive=True))),
         Row("ivt 100/300 deg/s", cfg("ivt")),
         Row("ivt 45 deg/s", cfg("ivt", IvtParams(fixation_below_deg_s=45, saccade_above_deg_s=45))),
         Row("idt 1 deg, 100 ms", cfg("idt")),

@@ -7,7 +7,9 @@ command without the rest of the console.
 INPUT columns: ``t_s,x,y`` and optionally ``valid`` (column order free, extra columns
 ignored, a UTF-8 byte-order mark accepted, blank lines skipped; ``,,`` is a row). An empty or ``nan`` x or
 y cell, or ``valid`` 0/false, is data loss on that row (the detector labels it ``blink``
-or ``unknown``); with ``--zero-is-loss`` so is x == 0 and y == 0 together. ``t_s`` may be
+or ``unknown``); for pixel input so is x == 0 and y == 0 together (the loss code of SMI,
+Tobii and others; ``--keep-zero`` turns this off, ``--zero-is-loss`` forces it on for
+angles, where 0,0 is the centre and a real position). ``t_s`` may be
 empty: all empty, row i is at i / rate; some empty, each is filled from the previous
 row's time + 1 / rate (rows before the first given time count back from it).
 OUTPUT: ``t_s,label``, one row per input row, ``t_s`` the time used (as given, or filled
@@ -66,7 +68,9 @@ def _warn(msg: str) -> None:
     sys.stderr.write(f"warning: {msg}\n")
 
 
-def _err(path: str, problem: str, fix: str, line: int | None = None, column: str | None = None) -> InputDataError:
+def _err(
+    path: str, problem: str, fix: str, line: int | None = None, column: str | None = None
+) -> InputDataError:
     where = path
     if line is not None:
         where += f", line {line}"
@@ -101,7 +105,9 @@ def _open_text(path: str) -> IO[str]:
     try:
         return open(p, encoding="utf-8-sig", newline="")
     except OSError as exc:
-        raise InputDataError(f"{path}: cannot be read ({exc.strerror}). Check the file's permissions.") from exc
+        raise InputDataError(
+            f"{path}: cannot be read ({exc.strerror}). Check the file's permissions."
+        ) from exc
 
 
 def _rows(fh: IO[str]) -> Iterator[tuple[int, list[str]]]:
@@ -123,7 +129,11 @@ def _number(text: str, path: str, line: int, column: str) -> float:
         v = float(s)
     except ValueError:
         raise _err(
-            path, f"{s[:40]!r} is not a number", "Use plain decimal numbers (a dot as decimal separator)", line, column
+            path,
+            f"{s[:40]!r} is not a number",
+            "Use plain decimal numbers (a dot as decimal separator)",
+            line,
+            column,
         ) from None
     if not math.isfinite(v):
         raise _err(
@@ -178,7 +188,12 @@ def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
     names = [h.strip() for h in header]
     dupes = sorted({n for n in names if n and names.count(n) > 1})
     if dupes:
-        raise _err(path, f"the header repeats the column(s) {', '.join(dupes)}", "Keep one column of each name", header_line)
+        raise _err(
+            path,
+            f"the header repeats the column(s) {', '.join(dupes)}",
+            "Keep one column of each name",
+            header_line,
+        )
     missing = [c for c in REQUIRED_COLUMNS if c not in names]
     if missing:
         found = ", ".join(n for n in names if n) or "none"
@@ -188,7 +203,12 @@ def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
         raise _err(path, f"missing column(s) {', '.join(missing)} (found: {found})", fix, header_line)
     data = rows[1:]
     if not data:
-        raise _err(path, "the file has a header but no samples", "Add one row per gaze sample below the header", header_line)
+        raise _err(
+            path,
+            "the file has a header but no samples",
+            "Add one row per gaze sample below the header",
+            header_line,
+        )
     ct, cx, cy = (names.index(c) for c in REQUIRED_COLUMNS)
     cv = names.index("valid") if "valid" in names else None
     n = len(data)
@@ -200,7 +220,10 @@ def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
     for i, (line, cells) in enumerate(data):
         if len(cells) != len(names):
             raise _err(
-                path, f"expected {len(names)} cells as in the header, found {len(cells)}", "Check for missing or extra commas", line
+                path,
+                f"expected {len(names)} cells as in the header, found {len(cells)}",
+                "Check for missing or extra commas",
+                line,
             )
         lines[i] = line
         t[i] = _number(cells[ct], path, line, "t_s")
@@ -298,7 +321,9 @@ def make_units(screen_px: Any, screen_cm: Any, distance_cm: float | None, deg: b
     assert screen_px is not None and screen_cm is not None and distance_cm is not None
     try:
         return Units.screen(
-            (float(screen_px[0]), float(screen_px[1])), (float(screen_cm[0]), float(screen_cm[1])), float(distance_cm)
+            (float(screen_px[0]), float(screen_px[1])),
+            (float(screen_cm[0]), float(screen_cm[1])),
+            float(distance_cm),
         )
     except InputDataError as exc:
         raise InputDataError(
@@ -325,7 +350,9 @@ def _check_output_path(out_path: str, input_path: str) -> None:
     if target.is_dir():
         raise InputDataError(f"{out_path}: is a directory. Give a file name for the output.")
     if target.exists() and Path(input_path).exists() and os.path.samefile(target, input_path):
-        raise InputDataError(f"{out_path}: is the input file. Choose another output path so the input is kept.")
+        raise InputDataError(
+            f"{out_path}: is the input file. Choose another output path so the input is kept."
+        )
 
 
 def run_events(
@@ -335,9 +362,10 @@ def run_events(
     *,
     method: str = "best",
     units: Units | None = None,
-    zero_is_loss: bool = False,
+    zero_is_loss: bool | None = None,
 ) -> dict[str, Any]:
-    """Label every row of INPUT and write OUT (atomically); returns a summary."""
+    """Label every row of INPUT and write OUT (atomically); returns a summary.
+    ``zero_is_loss`` None: on for pixel input, off for angles."""
     from backend.gaze.detection import DetectorConfig, Units, label_samples
     from backend.gaze.labels import LABEL_TEXT
 
@@ -349,6 +377,8 @@ def run_events(
     except InputDataError as exc:
         raise InputDataError(f"{exc}. Give --rate-hz as the tracker's samples per second") from None
     _check_output_path(out_path, input_path)
+    if zero_is_loss is None:
+        zero_is_loss = units.kind != "deg"
     table = read_gaze_table(input_path, zero_is_loss=zero_is_loss)
     t = resolve_times(table, rate_hz)
     # Times relative to the first sample: epoch-sized stamps would cost the detector's
@@ -369,7 +399,9 @@ def run_events(
             w.writerow(OUTPUT_COLUMNS)
             w.writerows(zip(map(repr, t.tolist()), labels.tolist(), strict=True))
     except OSError as exc:
-        raise InputDataError(f"{out_path}: cannot be written ({exc.strerror}). Check the directory's permissions.") from exc
+        raise InputDataError(
+            f"{out_path}: cannot be written ({exc.strerror}). Check the directory's permissions."
+        ) from exc
     n = len(table)
     counts = {name: int(np.sum(labels == name)) for name in LABEL_ORDER}
     return {
@@ -395,8 +427,11 @@ def format_summary(summary: dict[str, Any]) -> str:
 def _cmd_events(args: argparse.Namespace) -> int:
     try:
         units = make_units(args.screen_px, args.screen_cm, args.distance_cm, args.deg)
+        if args.zero_is_loss and args.keep_zero:
+            raise InputDataError("--zero-is-loss and --keep-zero contradict each other: give one of them")
+        zero_is_loss = True if args.zero_is_loss else (False if args.keep_zero else None)
         summary = run_events(
-            args.input, args.out, args.rate_hz, method=args.method, units=units, zero_is_loss=args.zero_is_loss
+            args.input, args.out, args.rate_hz, method=args.method, units=units, zero_is_loss=zero_is_loss
         )
     except InputDataError as exc:
         _fail(str(exc))
@@ -417,7 +452,8 @@ oscillation), pursuit, blink or unknown, and write OUT.csv with the columns t_s,
 
 INPUT columns: t_s,x,y and optionally valid (any order; other columns are ignored).
 An empty or nan x or y cell is data loss on that row, and so is valid 0 (or false);
-with --zero-is-loss also x = 0 and y = 0 together (trackers such as SMI write 0,0).
+for pixel input also x = 0 and y = 0 together (SMI, Tobii and others write 0,0 when the
+eye is lost; --keep-zero keeps such rows, --zero-is-loss applies the rule to angles too).
 t_s is in seconds and may be left empty: then the times come from --rate-hz (an empty
 cell is the previous row's time + 1/rate). Given times must increase, and their median
 interval must fit --rate-hz within 20 %.
@@ -446,15 +482,26 @@ def _add_command(sub: Any) -> argparse.ArgumentParser:
 
 def _add_arguments(ev: argparse.ArgumentParser) -> None:
     ev.add_argument("input", metavar="INPUT.csv", help="the samples: columns t_s,x,y[,valid]")
-    ev.add_argument("--rate-hz", type=float, required=True, metavar="HZ", help="the tracker's sample rate [Hz]")
+    ev.add_argument(
+        "--rate-hz", type=float, required=True, metavar="HZ", help="the tracker's sample rate [Hz]"
+    )
     ev.add_argument(
         "--screen-px", type=float, nargs=2, metavar=("W", "H"), default=None, help="screen size in pixels"
     )
     ev.add_argument(
-        "--screen-cm", type=float, nargs=2, metavar=("W", "H"), default=None, help="screen size in cm (the visible area)"
+        "--screen-cm",
+        type=float,
+        nargs=2,
+        metavar=("W", "H"),
+        default=None,
+        help="screen size in cm (the visible area)",
     )
-    ev.add_argument("--distance-cm", type=float, default=None, metavar="D", help="eye to screen distance in cm")
-    ev.add_argument("--deg", action="store_true", help="x, y are angles in degrees (no screen geometry needed)")
+    ev.add_argument(
+        "--distance-cm", type=float, default=None, metavar="D", help="eye to screen distance in cm"
+    )
+    ev.add_argument(
+        "--deg", action="store_true", help="x, y are angles in degrees (no screen geometry needed)"
+    )
     ev.add_argument(
         "--method",
         choices=METHOD_CHOICES,
@@ -465,8 +512,13 @@ def _add_arguments(ev: argparse.ArgumentParser) -> None:
     ev.add_argument(
         "--zero-is-loss",
         action="store_true",
-        help="also treat x = 0 and y = 0 on the same row as data loss (some trackers, e.g. SMI "
-        "exports, write 0,0 when the eye is lost); off by default, since 0,0 can be a real gaze position",
+        help="treat x = 0 and y = 0 on the same row as data loss also for angles (--deg), where 0,0 is "
+        "the centre; for pixel input it is the default (SMI, Tobii and others write 0,0 for a lost eye)",
+    )
+    ev.add_argument(
+        "--keep-zero",
+        action="store_true",
+        help="for pixel input, keep rows with x = 0 and y = 0 as gaze positions (the top-left corner)",
     )
     ev.add_argument("--out", required=True, metavar="OUT.csv", help="the labels to write (columns t_s,label)")
     ev.set_defaults(func=_cmd_events)

@@ -99,7 +99,7 @@ class BestParams:
     fixation_min_ms: float = 60.0  # shorter fixations between pursuits join them
     blink_min_ms: float = 30.0  # shorter data loss is UNKNOWN, not a blink
     blink_pad_ms: float = 20.0  # lid motion each side of the loss
-    adaptive_k: float = 0.0  # > 0: noise-adaptive onset, k x the noise sd (NH 2010 use 3 for onset)
+    adaptive: bool = False  # noise-adaptive onset and peak thresholds (Nystrom & Holmqvist 2010)
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,7 @@ class IvtParams:
     saccade_min_ms: float = 10.0  # Nystrom & Holmqvist 2010
     blink_min_ms: float = 30.0
     blink_pad_ms: float = 20.0
-    adaptive_k: float = 0.0
+    adaptive: bool = False  # fixation below mean + 3 sd of the noise, saccade above mean + 6 sd
 
 
 @dataclass(frozen=True)
@@ -208,18 +208,18 @@ class DetectorConfig:
             par[K.P_PURS_FAST] = p.pursuit_fast_deg_s
             par[K.P_PURS_MIN] = self.samples(p.pursuit_min_ms)
             par[K.P_FIX_MIN] = self.samples(p.fixation_min_ms)
-            par[K.P_ADAPT] = p.adaptive_k
+            par[K.P_ADAPT] = 1.0 if p.adaptive else 0.0
             if p.saccade_peak_deg_s < p.saccade_onset_deg_s:
                 raise InputDataError("saccade_peak_deg_s must be at least saccade_onset_deg_s")
         elif isinstance(p, IvtParams):
             par[K.P_VEL_HALF] = 0  # point to point, as paper 001
             par[K.P_IVT_FIX_BELOW] = p.fixation_below_deg_s
             par[K.P_IVT_SAC_ABOVE] = p.saccade_above_deg_s
-            par[K.P_SAC_LOW] = p.fixation_below_deg_s  # the adaptive stage scales both
+            par[K.P_SAC_LOW] = p.fixation_below_deg_s  # the thresholds in force start here
             par[K.P_SAC_HIGH] = p.saccade_above_deg_s
             par[K.P_IVT_FIX_MIN] = self.samples(p.fixation_min_ms)
             par[K.P_IVT_SAC_MIN] = self.samples(p.saccade_min_ms)
-            par[K.P_ADAPT] = p.adaptive_k
+            par[K.P_ADAPT] = 1.0 if p.adaptive else 0.0
             if p.saccade_above_deg_s < p.fixation_below_deg_s:
                 raise InputDataError("saccade_above_deg_s must be at least fixation_below_deg_s")
         elif isinstance(p, IdtParams):
@@ -232,8 +232,9 @@ class DetectorConfig:
             par[K.P_IDT_RANGE_METRIC] = 1.0
         return par
 
-    def ring_size(self, par: NDArray[np.float64]) -> int:
-        """A power of two well above the longest look-ahead any stage needs."""
+    def max_delay_samples(self, par: NDArray[np.float64]) -> int:
+        """An upper bound on how many samples a label can lag the newest sample: the
+        stages' look-aheads added up (the stages of other methods contribute zeros)."""
         lag = (
             par[K.P_VEL_HALF]
             + par[K.P_BLINK_MIN]
@@ -246,10 +247,14 @@ class DetectorConfig:
             + par[K.P_IVT_FIX_MIN]
             + par[K.P_IVT_SAC_MIN]
             + par[K.P_IDT_WINDOW]
-            + par[K.P_ADAPT_WINDOW]
         )
+        return int(lag) + 2
+
+    def ring_size(self, par: NDArray[np.float64]) -> int:
+        """A power of two well above the longest look-ahead and the adaptive window."""
+        need = 4 * self.max_delay_samples(par) + (par[K.P_ADAPT_WINDOW] if par[K.P_ADAPT] > 0 else 0)
         ring = 1024
-        while ring < 4 * lag:
+        while ring < need:
             ring *= 2
         return ring
 
@@ -327,6 +332,7 @@ class StreamingDetector:
         self.config = config
         self._par = config.kernel_params()
         self._ring = config.ring_size(self._par)
+        self._max_delay = config.max_delay_samples(self._par)
         self._fs, self._ist, self._fb, self._ib = K.new_state(self._par, self._ring)
         self._push = (K.best_push, K.ivt_push, K.idt_push)[_PUSH_ID[config.method]]
         self._copied = 0
@@ -335,7 +341,8 @@ class StreamingDetector:
 
     @property
     def max_delay_samples(self) -> int:
-        return self._ring // 4
+        """Labels arrive at most this many samples after their sample was pushed."""
+        return self._max_delay
 
     @property
     def dwell_progress(self) -> float:
@@ -358,7 +365,19 @@ class StreamingDetector:
         if not (math.isfinite(t_s) and t_s > self._last_t):
             raise InputDataError(f"time stamps must be finite and increase: got {t_s} after {self._last_t}")
         self._last_t = t_s
-        done = self._push(self._par, self._fs, self._ist, self._fb, self._ib, t_s, x, y, valid, False)
+        # Python floats and bool, whatever came in: one compiled signature, no recompiling.
+        done = self._push(
+            self._par,
+            self._fs,
+            self._ist,
+            self._fb,
+            self._ib,
+            float(t_s),
+            float(x),
+            float(y),
+            bool(valid),
+            False,
+        )
         return self._take(done)
 
     def finish(self) -> list[tuple[int, int]]:

@@ -74,7 +74,7 @@ P_IDT_WINDOW = 26  # samples
 P_IDT_DISPERSION = 27
 P_IDT_RANGE_METRIC = 28  # 0: (max-min x) + (max-min y) (Salvucci); 1: max of the two ranges (paper 000)
 # noise-adaptive saccade threshold (best and ivt)
-P_ADAPT = 29  # 0 off, else the multiple k of the noise level
+P_ADAPT = 29  # 1: noise-adaptive saccade thresholds (Nystrom & Holmqvist 2010)
 P_ADAPT_BLOCK = 30  # re-estimate every this many samples
 P_ADAPT_WINDOW = 31  # over this many most recent speeds (<= ring/2)
 N_PAR = 32
@@ -324,11 +324,12 @@ def _speed_stage(
 def _adapt_stage(
     fs: NDArray[np.float64], ist: NDArray[np.int64], fb: NDArray[np.float64], par: NDArray[np.float64]
 ) -> None:
-    """Noise-adaptive thresholds (option): every block, low = max(fixed low, k * noise)
-    with the noise level the median absolute speed of the most recent window of
-    fixation-like (below fixed high) samples, scaled to an sd (x 1.4826), as in the
-    median-based estimators of Engbert & Kliegl 2003 and Nystrom & Holmqvist 2010. High
-    keeps its ratio to low. Causal, so online and offline agree."""
+    """Noise-adaptive thresholds (option), Nystrom & Holmqvist 2010 (Behav Res 42:188):
+    the peak threshold PT is iterated as PT <- mean + 6 sd of the speeds below PT,
+    starting at 100 deg/s, until it moves less than 1 deg/s; the onset/offset threshold
+    is mean + 3 sd. Re-estimated every block over the most recent window of speeds, so it
+    is causal and the online and offline detectors agree. The fixed thresholds are never
+    undercut by more than half (a noise-free stretch must not make every drift a saccade)."""
     if par[P_ADAPT] <= 0:
         return
     done = ist[IS_V_DONE]
@@ -336,21 +337,31 @@ def _adapt_stage(
         return
     ist[IS_A_NEXT] = done + int(par[P_ADAPT_BLOCK])
     m = ist[IS_MASK]
-    w = int(par[P_ADAPT_WINDOW])
-    lo = max(0, done - w)
-    vals = np.empty(done - lo)
-    c = 0
-    for i in range(lo, done):
-        v = fb[FB_V, i & m]
-        if math.isfinite(v) and v < par[P_SAC_HIGH]:
-            vals[c] = v
-            c += 1
-    if c < 20:
-        return
-    noise = 1.4826 * np.median(vals[:c])
-    low = max(par[P_SAC_LOW], par[P_ADAPT] * noise)
-    fs[F_SAC_LOW] = low
-    fs[F_SAC_HIGH] = low * par[P_SAC_HIGH] / par[P_SAC_LOW]
+    lo = max(0, done - int(par[P_ADAPT_WINDOW]))
+    pt = 100.0
+    mean = 0.0
+    sd = 0.0
+    for _ in range(30):
+        s1 = 0.0
+        s2 = 0.0
+        c = 0
+        for i in range(lo, done):
+            v = fb[FB_V, i & m]
+            if v < pt:  # NaN never is
+                s1 += v
+                s2 += v * v
+                c += 1
+        if c < 20:
+            return  # too little data yet: keep the thresholds in force
+        mean = s1 / c
+        sd = math.sqrt(max(s2 / c - mean * mean, 0.0))
+        new = mean + 6.0 * sd
+        converged = abs(new - pt) < 1.0
+        pt = new
+        if converged:
+            break
+    fs[F_SAC_LOW] = max(mean + 3.0 * sd, 0.5 * par[P_SAC_LOW])
+    fs[F_SAC_HIGH] = max(pt, 0.5 * par[P_SAC_HIGH], fs[F_SAC_LOW])
 
 
 # ======================================================================================
@@ -617,9 +628,9 @@ def _min_run_stage(
     final: bool,
 ) -> int:
     """Runs of ``label`` shorter than ``min_len`` become ``replacement``; with
-    ``needs_neighbour`` only if a neighbour of the run is ``replacement`` (the others
-    being edges of the interval), so a short fixation between two pursuits joins them
-    but a short interval of fixation stays one. ``s0``: this stage's four state slots.
+    ``needs_neighbour`` only if at least one neighbour of the run is ``replacement``
+    (the other being ``replacement`` too or an edge of the interval): a short fixation
+    next to pursuit joins it, a short interval of fixation alone stays a fixation. ``s0``: this stage's four state slots.
     Returns the count of decided samples."""
     m = ist[IS_MASK]
     pos = ist[s0]
@@ -709,9 +720,8 @@ def _hysteresis_stage(
     between keeps the previous state" (the issue's reading of the two thresholds)."""
     m = ist[IS_MASK]
     avail = min(ist[IS_V_DONE], ist[IS_B_DONE])
-    scale = fs[F_SAC_LOW] / par[P_SAC_LOW] if par[P_SAC_LOW] > 0 else 1.0
-    below = par[P_IVT_FIX_BELOW] * scale
-    above = par[P_IVT_SAC_ABOVE] * scale
+    below = fs[F_SAC_LOW]  # the fixed thresholds, or the adaptive onset and peak
+    above = fs[F_SAC_HIGH]
     j = ist[IS_C_DONE]
     while j < avail:
         k = j & m

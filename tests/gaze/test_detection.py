@@ -29,7 +29,7 @@ def _online(config: DetectorConfig, t, x, y, valid) -> np.ndarray:
     for i in range(len(t)):
         got += det.push(float(t[i]), float(x[i]), float(y[i]), bool(valid[i]))
         # Labels arrive in order and never later than the stated delay.
-        assert not got or got[-1][0] >= i - det.max_delay_samples
+        assert len(got) >= i + 1 - det.max_delay_samples
     got += det.finish()
     assert [i for i, _ in got] == list(range(len(t)))
     return np.array([lab for _, lab in got], dtype=np.int8)
@@ -41,7 +41,7 @@ def test_online_labels_are_identical_to_offline(method: str, rate_hz: float) -> 
     tr = free_viewing(rate_hz, seed=int(rate_hz), seconds=8.0)
     # Real trackers jitter: time stamps off the nominal grid by up to 10 % of a period.
     t = tr.t + np.random.default_rng(1).uniform(-0.1, 0.1, len(tr.t)) / rate_hz
-    params = {"best": BestParams(adaptive_k=4.0), "ivt": IvtParams(45, 45, adaptive_k=4.0)}.get(method)
+    params = {"best": BestParams(adaptive=True), "ivt": IvtParams(45, 45, adaptive=True)}.get(method)
     config = DetectorConfig(method, rate_hz, Units.degrees(), params)  # type: ignore[arg-type]
     offline = label_samples(config, t, tr.x, tr.y, tr.valid)
     online = _online(config, t, tr.x, tr.y, tr.valid)

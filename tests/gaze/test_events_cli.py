@@ -217,6 +217,22 @@ def test_bom_free_column_order_extra_columns_valid_and_zero_loss(tmp_path: Path)
     assert np.all(labels[20:40] == "blink") and np.all(labels[60:80] == "blink")
 
 
+def test_zero_zero_is_loss_by_default_for_pixels_only(tmp_path: Path) -> None:
+    rows = [[f"{i / RATE!r}", "0" if 60 <= i < 80 else "512", "0" if 60 <= i < 80 else "384"] for i in range(150)]
+    inp = tmp_path / "in.csv"
+    with open(inp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "x", "y"])
+        w.writerows(rows)
+    out = tmp_path / "out.csv"
+    screen = ["--screen-px", "1024", "768", "--screen-cm", "38", "30", "--distance-cm", "67"]
+    assert main(["events", str(inp), "--rate-hz", "500", *screen, "--out", str(out)]) == 0
+    assert np.all(_read_out(out)[2][60:80] == "blink")
+    assert main(["events", str(inp), "--rate-hz", "500", *screen, "--keep-zero", "--out", str(out)]) == 0
+    assert not np.any(_read_out(out)[2][60:80] == "blink")
+    assert main(["events", str(inp), "--rate-hz", "500", "--keep-zero", "--zero-is-loss", "--out", str(out)]) == 2
+
+
 def test_console_entry_runs_in_a_subprocess(trace: Trace, tmp_path: Path, deg_labels: np.ndarray) -> None:
     inp = _write_trace(tmp_path / "in.csv", trace)
     out = tmp_path / "out.csv"
