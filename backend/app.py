@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -21,6 +22,7 @@ from backend.errors import (
     SafetyRefusal,
     VergenceError,
 )
+from backend.gaze.detection import warm_up
 from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 
@@ -51,6 +53,8 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         scene_server = None
         try:
             if start_threads:
+                # The event detectors are compiled code: compile them before live control needs them.
+                threading.Thread(target=warm_up, name="detector-warm-up", daemon=True).start()
                 system.start_threads()
             else:
                 system.open()

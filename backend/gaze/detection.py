@@ -396,3 +396,17 @@ class StreamingDetector:
         out = [(i, int(row[i & mask])) for i in range(self._copied, done)]
         self._copied = done
         return out
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel now, so the first live sample
+    does not wait seconds for it. The console calls this in a background thread."""
+    t = np.arange(8) / 100.0
+    z = np.zeros(8)
+    for method in METHODS:
+        config = DetectorConfig(method, 100.0)
+        label_samples(config, t, z, z)
+        det = StreamingDetector(config)
+        for i in range(8):
+            det.push(float(t[i]), 0.0, 0.0, True)
+        det.finish()

@@ -205,3 +205,9 @@ def test_3d_gaze_directions_become_angles() -> None:
     assert np.isnan(az[3]) and np.isnan(el[3])
     with pytest.raises(InputDataError):
         directions_to_angles([[0, -1, 0]], forward=(0, -1, 0), up=(0, -1, 0))
+
+
+def test_warm_up_compiles_every_method() -> None:
+    from backend.gaze.detection import warm_up
+
+    warm_up()  # must not raise; afterwards a push is fast (timed in the benchmark, not here)
