@@ -15,7 +15,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
-from backend.types import ArmCommand, ArmState, BinocularSample, DeviceStatus, MarkerSample, Vec3, WorkVolume
+from backend.types import (
+    ArmCommand,
+    ArmState,
+    BinocularSample,
+    DeviceStatus,
+    MarkerSample,
+    PlaneGazeSample,
+    Vec3,
+    WorkVolume,
+)
 
 
 @runtime_checkable
@@ -45,6 +54,19 @@ class GazeSource(Device, Protocol):
 
 
 @runtime_checkable
+class PlaneGazeSource(Device, Protocol):
+    """A 2-D remote eye tracker calibrated to the workspace plane (Tobii EyeX in paper 001):
+    gaze in the plane's pixel frame, ``plane_size_px`` (width, height) wide."""
+
+    nominal_rate_hz: float
+    plane_size_px: tuple[int, int]
+
+    def poll(self) -> Sequence[PlaneGazeSample]:
+        """Samples since the last call, oldest first, strictly increasing ``t_s``."""
+        ...
+
+
+@runtime_checkable
 class MarkerSource(Device, Protocol):
     """3-D position of the calibration marker (arm end point or motion capture)."""
 
@@ -68,6 +90,9 @@ class ArmDevice(Device, Protocol):
 
     reach_volume: WorkVolume
     max_speed_cm_s: float
+    # False for an arm without a gripper (it reports GripperState.ABSENT and ignores
+    # gripper_closed in commands).
+    has_gripper: bool
 
     def send(self, cmd: ArmCommand) -> ArmCommand: ...
 

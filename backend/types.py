@@ -83,6 +83,21 @@ class MarkerSample:
 
 
 @dataclass(frozen=True, slots=True)
+class PlaneGazeSample:
+    """A 2-D remote eye tracker's point of regard on the workspace plane (paper 001).
+
+    In the plane's pixel frame Sigma_WS: origin at the workspace's upper left corner, x to
+    the right, y down, as the paper maps gaze. ``valid`` False (blink, lost track): the
+    position is NaN.
+    """
+
+    t_s: float
+    x_px: float
+    y_px: float
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
 class GazePoint:
     """Calibrated 3-D point of regard with its predictive standard deviation per axis."""
 
@@ -104,7 +119,10 @@ class WorkVolume:
     max_cm: Vec3
 
     def contains(self, p: tuple[float, float, float], margin_cm: float = 0.0) -> bool:
-        return all(lo - margin_cm <= v <= hi + margin_cm for v, lo, hi in zip(p, self.min_cm, self.max_cm, strict=True))
+        return all(
+            lo - margin_cm <= v <= hi + margin_cm
+            for v, lo, hi in zip(p, self.min_cm, self.max_cm, strict=True)
+        )
 
     def clamp(self, p: tuple[float, float, float]) -> Vec3:
         return Vec3(*(min(max(v, lo), hi) for v, lo, hi in zip(p, self.min_cm, self.max_cm, strict=True)))
@@ -128,6 +146,7 @@ class GripperState(enum.Enum):
     OPEN = "open"
     CLOSED = "closed"
     MOVING = "moving"
+    ABSENT = "absent"  # an arm without a gripper (the Panda with a wrist cuff, paper 001)
 
 
 @dataclass(frozen=True, slots=True)

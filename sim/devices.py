@@ -83,6 +83,7 @@ class SimArm(_SimDevice):
         super().__init__(world, f"sim-arm ({world.arm.arm.source} model)")
         self.reach_volume: WorkVolume = world.arm.reach_volume
         self.max_speed_cm_s = world.arm.max_speed_cm_s
+        self.has_gripper = True
         self._stopped = False
 
     def send(self, cmd: ArmCommand) -> ArmCommand:

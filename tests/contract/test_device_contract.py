@@ -158,6 +158,9 @@ def test_arm_stop_holds_and_latches_until_resume(arm_rig: Rig) -> None:
 
 def test_arm_gripper_closes_and_opens(arm_rig: Rig) -> None:
     arm: ArmDevice = arm_rig.device
+    if not arm.has_gripper:
+        assert arm.state().gripper is GripperState.ABSENT
+        return
     here = arm.state().ee_xyz_cm
     arm.send(ArmCommand(arm_rig.now(), here, True, 5.0))
     arm_rig.advance(1.5)
