@@ -1,4 +1,4 @@
-"""Storage of participants and their calibrations (SQLAlchemy 2; SQLite by default).
+"""Storage of participants, calibrations, studies and reaching runs (SQLAlchemy 2; SQLite by default).
 
 Every write is one transaction: a failure leaves what was stored before intact.
 A participant has at most one accepted calibration at a time; accepting one marks
@@ -46,6 +46,48 @@ class _CalibrationRow(_Base):
     validation_mean_cm: Mapped[float | None]
     model: Mapped[bytes] = mapped_column(LargeBinary)
     report_json: Mapped[str] = mapped_column(Text)
+
+
+class _StudyRow(_Base):
+    __tablename__ = "studies"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[dt.datetime]
+    # The workspace mode's gaze-button layout (JSON of backend.control.buttons' layout),
+    # saved per study; None until one is saved (the paper's default applies).
+    button_layout_json: Mapped[str | None] = mapped_column(Text, default=None)
+
+
+class _ReachingRunRow(_Base):
+    __tablename__ = "reaching_runs"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), index=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"), index=True)
+    subroutine: Mapped[int]
+    created_at: Mapped[dt.datetime]
+    total_s: Mapped[float]
+    success_rate: Mapped[float]
+    result_json: Mapped[str] = mapped_column(Text)
+
+
+@dataclass(frozen=True)
+class Study:
+    id: int
+    name: str
+    created_at: dt.datetime
+    has_button_layout: bool
+
+
+@dataclass(frozen=True)
+class ReachingRunRecord:
+    id: int
+    study_id: int
+    participant_id: int
+    subroutine: int
+    created_at: dt.datetime
+    total_s: float
+    success_rate: float
+    result: dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -108,7 +150,9 @@ class Store:
         with self._session() as s:
             row = s.get(_ParticipantRow, participant_id)
             if row is None:
-                raise NotFoundError(f"participant {participant_id} does not exist: create it on the Participants page")
+                raise NotFoundError(
+                    f"participant {participant_id} does not exist: create it on the Participants page"
+                )
             return self._participant(s, row)
 
     @staticmethod
@@ -171,7 +215,9 @@ class Store:
         with self._session() as s:
             return self._calibration_row(s, calibration_id).model
 
-    def set_calibration_status(self, calibration_id: int, status: Literal["accepted", "rejected"]) -> CalibrationRecord:
+    def set_calibration_status(
+        self, calibration_id: int, status: Literal["accepted", "rejected"]
+    ) -> CalibrationRecord:
         with self._session.begin() as s:
             row = self._calibration_row(s, calibration_id)
             if status == "accepted":
@@ -194,6 +240,96 @@ class Store:
             )
         return self.get_calibration(participant.accepted_calibration_id)
 
+    # -- studies ------------------------------------------------------------------------
+    def create_study(self, name: str) -> Study:
+        name = name.strip()
+        if not 1 <= len(name) <= 64:
+            raise InputDataError("a study name must be 1-64 characters")
+        with self._session.begin() as s:
+            if s.scalar(select(_StudyRow.id).where(_StudyRow.name == name)) is not None:
+                raise ConflictError(f"a study named {name!r} already exists: choose another name")
+            row = _StudyRow(name=name, created_at=_now())
+            s.add(row)
+            s.flush()
+            return _study(row)
+
+    def list_studies(self) -> list[Study]:
+        with self._session() as s:
+            return [_study(r) for r in s.scalars(select(_StudyRow).order_by(_StudyRow.id)).all()]
+
+    def get_study(self, study_id: int) -> Study:
+        with self._session() as s:
+            return _study(self._study_row(s, study_id))
+
+    def default_study(self) -> Study:
+        """The study the console uses until the clinician creates one ("default")."""
+        with self._session.begin() as s:
+            row = s.scalar(select(_StudyRow).where(_StudyRow.name == "default"))
+            if row is None:
+                row = _StudyRow(name="default", created_at=_now())
+                s.add(row)
+                s.flush()
+            return _study(row)
+
+    def set_button_layout(self, study_id: int, layout: dict[str, Any]) -> None:
+        """Replace the study's gaze-button layout (validated by the caller)."""
+        text = json.dumps(layout, allow_nan=False)
+        with self._session.begin() as s:
+            self._study_row(s, study_id).button_layout_json = text
+
+    def button_layout(self, study_id: int) -> dict[str, Any] | None:
+        with self._session() as s:
+            text = self._study_row(s, study_id).button_layout_json
+            return None if text is None else dict(json.loads(text))
+
+    @staticmethod
+    def _study_row(s: Session, study_id: int) -> _StudyRow:
+        row = s.get(_StudyRow, study_id)
+        if row is None:
+            raise NotFoundError(f"study {study_id} does not exist")
+        return row
+
+    # -- reaching runs --------------------------------------------------------------------
+    def add_reaching_run(
+        self, study_id: int, participant_id: int, result: dict[str, Any]
+    ) -> ReachingRunRecord:
+        """Store a finished guided-reaching subroutine (``RunResult.to_dict()``)."""
+        try:
+            subroutine = int(result["subroutine"])
+            total_s = float(result["total_s"])
+            success_rate = float(result["success_rate"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputDataError(
+                f"a reaching result needs subroutine, total_s and success_rate ({exc})"
+            ) from None
+        if subroutine not in (1, 2, 3):
+            raise InputDataError(f"subroutine must be 1, 2 or 3, got {subroutine}")
+        text = json.dumps(result, allow_nan=False)
+        with self._session.begin() as s:
+            self._study_row(s, study_id)
+            if s.get(_ParticipantRow, participant_id) is None:
+                raise NotFoundError(f"participant {participant_id} does not exist")
+            row = _ReachingRunRow(
+                study_id=study_id,
+                participant_id=participant_id,
+                subroutine=subroutine,
+                created_at=_now(),
+                total_s=total_s,
+                success_rate=success_rate,
+                result_json=text,
+            )
+            s.add(row)
+            s.flush()
+            return _reaching(row)
+
+    def list_reaching_runs(self, study_id: int, participant_id: int | None = None) -> list[ReachingRunRecord]:
+        with self._session() as s:
+            self._study_row(s, study_id)
+            q = select(_ReachingRunRow).where(_ReachingRunRow.study_id == study_id)
+            if participant_id is not None:
+                q = q.where(_ReachingRunRow.participant_id == participant_id)
+            return [_reaching(r) for r in s.scalars(q.order_by(_ReachingRunRow.id)).all()]
+
     @staticmethod
     def _calibration_row(s: Session, calibration_id: int) -> _CalibrationRow:
         row = s.get(_CalibrationRow, calibration_id)
@@ -211,6 +347,23 @@ def _record(row: _CalibrationRow) -> CalibrationRecord:
         row.created_at,
         row.n_points,
         row.validation_mean_cm,
+    )
+
+
+def _study(row: _StudyRow) -> Study:
+    return Study(row.id, row.name, row.created_at, row.button_layout_json is not None)
+
+
+def _reaching(row: _ReachingRunRow) -> ReachingRunRecord:
+    return ReachingRunRecord(
+        row.id,
+        row.study_id,
+        row.participant_id,
+        row.subroutine,
+        row.created_at,
+        row.total_s,
+        row.success_rate,
+        dict(json.loads(row.result_json)),
     )
 
 

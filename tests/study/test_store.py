@@ -54,3 +54,33 @@ def test_a_failed_write_leaves_the_store_as_it_was(store: Store) -> None:
     assert store.list_calibrations(p.id) == []
     with pytest.raises(NotFoundError):
         store.add_calibration(999, "gp", b"m", {}, 10, None)
+
+
+def test_studies_keep_their_button_layout_and_reaching_runs(store: Store, tmp_path: Path) -> None:
+    study = store.create_study("reaching pilot")
+    assert store.default_study().name == "default"
+    assert store.default_study().id == store.default_study().id  # created once
+    with pytest.raises(ConflictError):
+        store.create_study("reaching pilot")
+    assert store.button_layout(study.id) is None
+    layout = {"buttons": [{"name": "L", "x_px": 100, "y_px": 700, "w_px": 150, "h_px": 80, "dwell_s": 0.8}]}
+    store.set_button_layout(study.id, layout)
+    assert store.button_layout(study.id) == layout
+    assert store.get_study(study.id).has_button_layout
+    p = store.create_participant("P01")
+    run = {"subroutine": 2, "total_s": 250.0, "success_rate": 1.0, "reaches": []}
+    rec = store.add_reaching_run(study.id, p.id, run)
+    assert rec.result == run and rec.subroutine == 2
+    with pytest.raises(InputDataError):
+        store.add_reaching_run(study.id, p.id, {"subroutine": 4, "total_s": 1.0, "success_rate": 1.0})
+    with pytest.raises(InputDataError):
+        store.add_reaching_run(study.id, p.id, {"total_s": 1.0})
+    with pytest.raises(NotFoundError):
+        store.add_reaching_run(study.id, 999, run)
+    # A refused write stored nothing; the store reopens with what was there.
+    store.close()
+    again = Store(store.engine.url.render_as_string(hide_password=False))
+    assert [r.id for r in again.list_reaching_runs(study.id)] == [rec.id]
+    assert again.list_reaching_runs(study.id, participant_id=p.id)[0].total_s == 250.0
+    assert again.button_layout(study.id) == layout
+    again.close()
