@@ -45,16 +45,28 @@ class LiveView:
         if world is not None:
             with world.lock:
                 geoms = tuple(
-                    ArmGeom(g.name, g.type, g.size_cm, g.rgba, g.pos_cm, g.quat_wxyz, g.mesh_vertices_cm, g.mesh_faces)  # type: ignore[arg-type]
+                    ArmGeom(
+                        g.name,
+                        g.type,  # type: ignore[arg-type]
+                        g.size_cm,
+                        g.rgba,
+                        g.pos_cm,
+                        g.quat_wxyz,
+                        g.mesh_vertices_cm,
+                        g.mesh_faces,
+                    )
                     for g in world.arm.geoms_for_view()
                 )
                 positions = world.arm.object_positions_cm()
                 objects = tuple(
-                    SceneObject(o.name, positions[o.name], o.size_cm, o.rgba, o.shape) for o in world.arm.arm.objects
+                    SceneObject(o.name, positions[o.name], o.size_cm, o.rgba, o.shape)
+                    for o in world.arm.arm.objects
                 )
                 eyes = world.participant.eye_centres_world_cm
                 attending = world.attending
-        calibrating = run is not None and run.active and progress.state in ("preparing", "trajectory", "validation")
+        calibrating = (
+            run is not None and run.active and progress.state in ("preparing", "trajectory", "validation")
+        )
         if run is not None and run is not self._path_for:
             self._path_for = run
             self._path_cm = run.trajectory.sample(0.1).xyz_cm
@@ -77,11 +89,15 @@ class LiveView:
             max_gaze_sd_cm=system.settings.control.max_gaze_sd_cm,
             eyes_cm=eyes,
             command_target_cm=last.xyz_cm if last is not None and last.kind == "move" else None,
-            refusal_reason=refusal.detail if refusal is not None and (last is None or refusal.t_s > last.t_s) else None,
+            refusal_reason=refusal.detail
+            if refusal is not None and (last is None or refusal.t_s > last.t_s)
+            else None,
             calibration_path_cm=self._path_cm if calibrating else None,
             validation_points_cm=validation_points,
             validation_index=progress.validation_index - 1 if progress.state == "validation" else None,
-            marker_target_cm=Vec3(*progress.target_xyz_cm) if calibrating and progress.target_xyz_cm else None,
+            marker_target_cm=Vec3(*progress.target_xyz_cm)
+            if calibrating and progress.target_xyz_cm
+            else None,
         )
 
     def tick(self) -> None:

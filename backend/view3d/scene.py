@@ -30,7 +30,15 @@ import numpy.typing as npt
 import viser
 
 from backend.types import GripperState, Vec3, WorkVolume
-from backend.view3d.snapshot import ArmGeom, GazeCursor, Rgba, SceneObject, SceneSnapshot
+from backend.view3d.snapshot import (
+    ArmGeom,
+    GazeCursor,
+    PlaneItem,
+    Rgba,
+    SceneObject,
+    SceneSnapshot,
+    WorkspaceView,
+)
 
 __all__ = [
     "CURSOR_MIN_RADIUS_CM",
@@ -71,6 +79,20 @@ COLOUR_GRIPPER = {
     GripperState.CLOSED: (220, 120, 40),
     GripperState.MOVING: (200, 190, 60),
 }
+
+COLOUR_PLANE = (235, 232, 222)
+COLOUR_PLANE_EDGE = (90, 110, 140)
+COLOUR_ITEM = {
+    "learn": (60, 140, 220),
+    "stop": (205, 55, 55),
+    "rest": (120, 120, 130),
+    "custom": (150, 110, 200),
+    "target": (200, 200, 190),
+}
+COLOUR_ITEM_LIT = (250, 200, 40)
+COLOUR_GAZE_2D = (34, 160, 90)
+COLOUR_FIXATION_GROUP = (70, 90, 200)
+COLOUR_LEARNED = (220, 120, 40)
 
 _IDENTITY_WXYZ = (1.0, 0.0, 0.0, 0.0)
 
@@ -210,6 +232,10 @@ class Scene3D:
         self._validation_key: tuple[Vec3, ...] = ()
         self._path_source: object | None = None
         self._skipped: set[str] = set()
+        self._ws_key: tuple[object, ...] | None = None
+        self._ws_items: dict[str, tuple[Any, Any]] = {}
+        self._ws_groups: list[Any] = []
+        self._ws_static: list[Any] = []
         self.updates = 0
         sc = server.scene
         with server.atomic():
@@ -330,6 +356,17 @@ class Scene3D:
             self.ee_label = sc.add_label(
                 "/arm_ee/label", "gripper open", font_screen_scale=0.8, anchor="bottom-left", visible=False
             )
+            self.gaze_2d = sc.add_icosphere(
+                "/workspace/gaze", radius=1.2 * CM, color=COLOUR_GAZE_2D, cast_shadow=False, visible=False
+            )
+            self.learned = sc.add_line_segments(
+                "/workspace/learned_path",
+                points=np.zeros((1, 2, 3), dtype=np.float32),
+                colors=COLOUR_LEARNED,
+                thickness=4.0,
+                thickness_units="screen",
+                visible=False,
+            )
             self.highlight = sc.add_box(
                 "/objects_highlight",
                 color=COLOUR_HIGHLIGHT,
@@ -349,6 +386,8 @@ class Scene3D:
             self._update_objects(snap)
             self._update_gaze(snap)
             self._update_calibration(snap)
+            self._update_workspace(snap.workspace)
+            self.table.visible = self.grid.visible = snap.show_table
             self.updates += 1
 
     def _update_volume(self, volume: WorkVolume) -> None:
@@ -561,6 +600,98 @@ class Scene3D:
                 h.color, h.scale = COLOUR_VALIDATION_DONE, 1.0
             else:
                 h.color, h.scale = COLOUR_VALIDATION, 1.0
+
+    def _update_workspace(self, ws: WorkspaceView | None) -> None:
+        sc = self._server.scene
+        key = None if ws is None else (ws.corners_cm, tuple((i.name, i.kind, i.corners_cm) for i in ws.items))
+        if key != self._ws_key:
+            # Plane or layout changed (rare: the clinician edited the layout): rebuild.
+            for h, label in self._ws_items.values():
+                h.remove()
+                label.remove()
+            self._ws_items = {}
+            for h in self._ws_static:
+                h.remove()
+            self._ws_static = []
+            if ws is not None:
+                plane = sc.add_mesh_simple(
+                    "/workspace/plane",
+                    vertices=np.array([_m(c) for c in ws.corners_cm], dtype=np.float32),
+                    faces=np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]], dtype=np.uint32),
+                    color=COLOUR_PLANE,
+                    opacity=0.6,
+                    cast_shadow=False,
+                )
+                corners = [_m(c) for c in ws.corners_cm]
+                edge = sc.add_line_segments(
+                    "/workspace/edge",
+                    points=np.array([[corners[i], corners[(i + 1) % 4]] for i in range(4)], dtype=np.float32),
+                    colors=COLOUR_PLANE_EDGE,
+                    thickness=2.0,
+                    thickness_units="screen",
+                )
+                self._ws_static = [plane, edge]
+                for item in ws.items:
+                    self._ws_items[item.name] = self._add_plane_item(item)
+            self._ws_key = key
+        visible = ws is not None
+        self.learned.visible = visible and ws is not None and len(ws.learned_path_cm) >= 2
+        self.gaze_2d.visible = visible and ws is not None and ws.gaze_cm is not None
+        if ws is None:
+            for h in self._ws_groups:
+                h.visible = False
+            return
+        for item in ws.items:
+            handle, _ = self._ws_items[item.name]
+            handle.color = COLOUR_ITEM_LIT if item.lit else COLOUR_ITEM[item.kind]
+        if ws.gaze_cm is not None:
+            self.gaze_2d.position = _m(ws.gaze_cm)
+        if len(ws.learned_path_cm) >= 2:
+            pts = np.array([_m(p) for p in ws.learned_path_cm], dtype=np.float32)
+            self.learned.points = np.stack([pts[:-1], pts[1:]], axis=1)
+        while len(self._ws_groups) < len(ws.fixation_groups_cm):
+            self._ws_groups.append(
+                sc.add_icosphere(
+                    f"/workspace/fixation_groups/{len(self._ws_groups)}",
+                    radius=1.0 * CM,
+                    color=COLOUR_FIXATION_GROUP,
+                    opacity=0.6,
+                    cast_shadow=False,
+                )
+            )
+        for i, h in enumerate(self._ws_groups):
+            h.visible = i < len(ws.fixation_groups_cm)
+            if h.visible:
+                h.position = _m(ws.fixation_groups_cm[i])
+
+    def _add_plane_item(self, item: PlaneItem) -> tuple[Any, Any]:
+        """A flat quad a few mm above the plane, and its name."""
+        sc = self._server.scene
+        corners = np.array([_m(c) for c in item.corners_cm], dtype=np.float64)
+        normal = np.cross(corners[1] - corners[0], corners[3] - corners[0])
+        n = np.linalg.norm(normal)
+        lift = (normal / n * 0.003) if n > 0 else np.zeros(3)
+        verts = (corners + lift).astype(np.float32)
+        handle = sc.add_mesh_simple(
+            f"/workspace/items/{_safe(item.name)}",
+            vertices=verts,
+            faces=np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]], dtype=np.uint32),
+            color=COLOUR_ITEM[item.kind],
+            cast_shadow=False,
+        )
+        centre = verts.mean(axis=0)
+        label = sc.add_label(
+            f"/workspace/items/{_safe(item.name)}_label",
+            item.name,
+            font_screen_scale=0.8,
+            anchor="center-center",
+            position=(float(centre[0]), float(centre[1]), float(centre[2]) + 0.005),
+        )
+        return handle, label
+
+    @property
+    def workspace_item_handles(self) -> dict[str, Any]:
+        return {k: v[0] for k, v in self._ws_items.items()}
 
     # ------------------------------------------------------------------ introspection
 

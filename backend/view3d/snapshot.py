@@ -102,6 +102,36 @@ class GazeCursor:
     sd_cm: Vec3
 
 
+PlaneItemKind = Literal["learn", "stop", "rest", "custom", "target"]
+
+
+@dataclass(frozen=True, slots=True)
+class PlaneItem:
+    """A gaze button or a lit push-button target on the workspace plane, by its corners
+    (world cm, in order around the rectangle; a target's corners bound its disc)."""
+
+    name: str
+    kind: PlaneItemKind
+    corners_cm: tuple[Vec3, Vec3, Vec3, Vec3]
+    lit: bool = False  # a target the participant must reach now; a button just selected
+
+
+@dataclass(frozen=True, slots=True)
+class WorkspaceView:
+    """The workspace mode of paper 001: the plane (Sigma_WS) with its gaze buttons and
+    targets, the 2-D gaze point and the recent fixation groups (on the plane, world cm),
+    and the learned sequence (the reach targets in order)."""
+
+    corners_cm: tuple[
+        Vec3, Vec3, Vec3, Vec3
+    ]  # upper left (Sigma_WS origin), upper right, lower right, lower left
+    items: tuple[PlaneItem, ...] = ()
+    gaze_cm: Vec3 | None = None
+    fixation_groups_cm: tuple[Vec3, ...] = ()
+    learned_path_cm: tuple[Vec3, ...] = ()
+    state: str = ""
+
+
 @dataclass(frozen=True, slots=True)
 class SceneSnapshot:
     """Everything the 3-D view shows at one instant. Lengths in centimetres, world frame.
@@ -131,6 +161,8 @@ class SceneSnapshot:
     validation_points_cm: tuple[Vec3, ...] = ()
     validation_index: int | None = None
     marker_target_cm: Vec3 | None = None
+    workspace: WorkspaceView | None = None
+    show_table: bool = True  # the 3-D cursor's table; the workspace mode has its plane instead
 
     @property
     def last_command_refused(self) -> bool:

@@ -226,3 +226,41 @@ def test_geoms_that_cannot_be_drawn_are_left_out(scene: Scene3D) -> None:
     scene.update(SceneSnapshot(arm_geoms=geoms))
     assert set(scene.arm_handles) == {"pad", "blob", "tri"}
     np.testing.assert_allclose(scene.arm_handles["blob"].scale, (0.01, 0.02, 0.03))
+
+
+def test_the_workspace_plane_buttons_gaze_and_learned_path_are_drawn(scene: Scene3D) -> None:
+    from backend.view3d.snapshot import PlaneItem, WorkspaceView
+
+    def rect(x0: float, y0: float, w: float, h: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+        return (Vec3(x0, y0, 0.0), Vec3(x0 + w, y0, 0.0), Vec3(x0 + w, y0 + h, 0.0), Vec3(x0, y0 + h, 0.0))
+
+    plane = rect(30.0, -30.0, 40.0, 60.0)
+    items = (
+        PlaneItem("L", "learn", rect(32.0, -28.0, 6.0, 10.0)),
+        PlaneItem("S", "stop", rect(32.0, -14.0, 6.0, 10.0)),
+        PlaneItem("T1", "target", rect(50.0, 0.0, 4.0, 4.0), lit=True),
+    )
+    ws = WorkspaceView(
+        plane,
+        items,
+        gaze_cm=Vec3(52.0, 2.0, 0.0),
+        fixation_groups_cm=(Vec3(40.0, 0.0, 0.0), Vec3(52.0, 2.0, 0.0)),
+        learned_path_cm=(Vec3(40.0, 0.0, 5.0), Vec3(52.0, 2.0, 5.0), Vec3(60.0, 10.0, 5.0)),
+        state="replaying",
+    )
+    scene.update(SceneSnapshot(workspace=ws, show_table=False))
+    handles = scene.workspace_item_handles
+    assert set(handles) == {"L", "S", "T1"}
+    assert tuple(handles["T1"].color) == (250, 200, 40)  # lit
+    assert tuple(handles["L"].color) != tuple(handles["T1"].color)
+    assert scene.gaze_2d.visible and np.allclose(scene.gaze_2d.position, (0.52, 0.02, 0.0))
+    assert scene.learned.visible and len(scene.learned.points) == 2
+    assert not scene.table.visible
+    # Same layout again: the handles are kept; the target goes dark.
+    dark = WorkspaceView(plane, (items[0], items[1], PlaneItem("T1", "target", items[2].corners_cm, lit=False)))
+    scene.update(SceneSnapshot(workspace=dark))
+    assert scene.workspace_item_handles["T1"] is handles["T1"]
+    assert tuple(handles["T1"].color) == (200, 200, 190)
+    assert not scene.learned.visible and not scene.gaze_2d.visible
+    scene.update(SceneSnapshot())
+    assert scene.workspace_item_handles == {}
