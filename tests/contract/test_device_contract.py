@@ -173,3 +173,50 @@ def test_arm_gripper_closes_and_opens(arm_rig: Rig) -> None:
 def test_arm_home_is_inside_its_reach(arm_rig: Rig) -> None:
     arm: ArmDevice = arm_rig.device
     assert arm.reach_volume.contains(arm.home_xyz_cm())
+
+
+# -- plane gaze sources (2-D remote trackers on the workspace plane, paper 001) ------------------
+# (imported here to keep this block self-contained at the end of the file)
+from backend.devices import PlaneGazeSource  # noqa: E402
+from sim.participant import ParticipantParams  # noqa: E402
+from sim.remote_tracker import SimRemoteTracker  # noqa: E402
+
+
+@pytest.fixture(params=["sim-eyex"])
+def plane_gaze_rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    tracker = SimRemoteTracker(ParticipantParams.sample(3), 3)  # on its own simulated clock
+    clock = tracker.clock
+    tracker.look_at_px(tracker.plane_size_px[0] / 3, tracker.plane_size_px[1] / 2)
+    tracker.open()
+    yield Rig(tracker, lambda dt: tracker.advance_to(clock.now() + dt), clock.now)
+    tracker.close()
+
+
+def test_plane_gaze_source_implements_the_protocol(plane_gaze_rig: Rig) -> None:
+    source = plane_gaze_rig.device
+    assert isinstance(source, PlaneGazeSource)
+    w, h = source.plane_size_px
+    assert w > 0 and h > 0
+    _lifecycle(source)
+
+
+def test_plane_gaze_source_delivers_at_its_rate_in_strictly_increasing_time(plane_gaze_rig: Rig) -> None:
+    source: PlaneGazeSource = plane_gaze_rig.device
+    source.poll()
+    times: list[float] = []
+    for _ in range(20):
+        plane_gaze_rig.advance(0.05)
+        batch = source.poll()
+        times += [s.t_s for s in batch]
+        for s in batch:
+            assert s.valid == (math.isfinite(s.x_px) and math.isfinite(s.y_px))
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert len(times) == pytest.approx(source.nominal_rate_hz * 1.0, rel=0.05)
+    assert times[-1] <= plane_gaze_rig.now() + 1e-9, "no sample from the future"
+
+
+def test_plane_gaze_source_poll_without_new_data_is_empty(plane_gaze_rig: Rig) -> None:
+    source: PlaneGazeSource = plane_gaze_rig.device
+    plane_gaze_rig.advance(0.1)
+    source.poll()
+    assert list(source.poll()) == []
