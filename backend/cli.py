@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     from backend.calibration import cli as calibration_cli
 
     calibration_cli.register(sub)
+    from sim import reach_cli
+
+    reach_cli.register(sub)
     from backend.gaze import cli as gaze_cli
 
     gaze_cli.register(sub)

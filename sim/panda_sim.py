@@ -242,8 +242,10 @@ class PandaArm:
         *,
         clock: SimClock | None = None,
         gains: ImpedanceGains | None = None,
+        models: PandaModels | None = None,
     ) -> None:
-        self.sim = PandaSim(source, load_kg, gains)
+        self.sim = PandaSim(source, load_kg, gains, models)
+        load_kg = self.sim.plant.load_kg
         self.clock = clock or SimClock()
         self.lock = threading.RLock()
         self.name = f"sim-panda ({self.sim.plant.source} model, {load_kg:.2f} kg forearm)"

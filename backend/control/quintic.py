@@ -112,32 +112,42 @@ class QuinticPath:
         a0: npt.ArrayLike | None = None,
         min_duration_s: float = 0.2,
     ) -> QuinticPath:
-        """The shortest such quintic (to within 2 %) whose peak speed is at most ``max_speed``
+        """The shortest such quintic (to within 3 %) whose peak speed is at most ``max_speed``
         (or the initial speed, when that is already higher: the path then only slows down).
 
-        From rest the duration is the closed form 1.875 d / v; with an initial velocity it is
-        found by lengthening the path until a dense check of the speed profile passes.
+        From rest the duration is the closed form 1.875 d / v. With an initial velocity and
+        acceleration the peak speed is not monotonic in the duration (a long path lets the initial
+        motion carry it far out before it turns back), so durations from a floor up to 20 times the
+        rest-to-rest one are scanned (3 % apart) and the first that passes a dense check of the
+        speed profile is taken. An initial acceleration along a near-limit velocity can make every
+        duration overshoot; the path then starts from (p0, v0, 0) instead: continuous in position
+        and velocity, with a step in desired acceleration. Failing both, the lowest peak wins.
         """
         start = np.asarray(p0, dtype=np.float64)
         goal = np.asarray(p1, dtype=np.float64)
         dist = float(np.linalg.norm(goal - start))
-        T = rest_to_rest_duration_s(dist, max_speed, min_duration_s)
+        t_rest = rest_to_rest_duration_s(dist, max_speed, min_duration_s)
         moving_v = v0 is not None and bool(np.any(np.asarray(v0) != 0.0))
         moving_a = a0 is not None and bool(np.any(np.asarray(a0) != 0.0))
-        moving = moving_v or moving_a
-        path = QuinticPath.between(t0_s, T, start, goal, v0, a0)
-        if not moving:
-            return path
+        if not (moving_v or moving_a):
+            return QuinticPath.between(t0_s, t_rest, start, goal)
         speed0 = float(np.linalg.norm(np.asarray(v0, dtype=np.float64))) if v0 is not None else 0.0
         limit = max(max_speed, speed0) * 1.0001
-        # With an initial velocity a very short path can also overshoot: start from a floor
-        # and lengthen by 2 % steps (a few dozen at most in practice).
-        for _ in range(400):
-            if path.peak_speed() <= limit:
-                return path
-            T *= 1.02
-            path = QuinticPath.between(t0_s, T, start, goal, v0, a0)
-        return path
+        # A moving start can need less time than from rest (it already has speed): start lower.
+        t_floor = max(min_duration_s, 0.3 * t_rest)
+        n_scan = int(math.log(20.0 / 0.3) / math.log(1.03)) + 1
+        best: QuinticPath | None = None
+        best_peak = math.inf
+        for acc in (a0, None) if moving_a else (None,):
+            for k in range(n_scan):
+                path = QuinticPath.between(t0_s, t_floor * 1.03**k, start, goal, v0, acc)
+                peak = path.peak_speed()
+                if peak <= limit:
+                    return path
+                if peak < best_peak:
+                    best, best_peak = path, peak
+        assert best is not None
+        return best
 
     @property
     def t_end_s(self) -> float:

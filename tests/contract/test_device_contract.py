@@ -16,6 +16,7 @@ import pytest
 from backend.devices import ArmDevice, Device, GazeSource, MarkerSource
 from backend.runtime.registry import Devices
 from backend.types import ArmCommand, DeviceHealth, GripperState, Vec3
+from sim.panda_sim import PandaArm
 
 
 @dataclass
@@ -43,8 +44,16 @@ def marker_rig(request: pytest.FixtureRequest, sim_devices: Devices) -> Iterator
     yield _sim_rig(sim_devices, sim_devices.marker)
 
 
-@pytest.fixture(params=["sim"])
-def arm_rig(request: pytest.FixtureRequest, sim_devices: Devices) -> Iterator[Rig]:
+@pytest.fixture(params=["sim", "panda"])
+def arm_rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    if request.param == "panda":
+        # The torque-controlled Panda (builtin model) with the default 1.75 kg forearm on its cuff.
+        arm = PandaArm("builtin")
+        arm.open()
+        yield Rig(arm, lambda dt: arm.advance_to(arm.clock.now() + dt), arm.clock.now)
+        arm.close()
+        return
+    sim_devices: Devices = request.getfixturevalue("sim_devices")
     yield _sim_rig(sim_devices, sim_devices.arm)
 
 

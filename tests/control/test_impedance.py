@@ -176,6 +176,17 @@ def test_planned_quintics_stay_under_the_speed_limit_from_rest_and_mid_motion() 
     assert turn.peak_speed(4000) > 0.08 * 0.9  # and not needlessly slow
 
 
+def test_plan_drops_the_initial_acceleration_when_keeping_it_would_overshoot_the_limit() -> None:
+    p0 = np.array([0.45, 0.0, 0.2])
+    v0, a0 = np.array([0.19, 0.0, 0.0]), np.array([0.5, 0.0, 0.0])  # near the limit and speeding up
+    path = QuinticPath.plan(0.0, p0, p0 + [-0.2, 0.1, 0.0], 0.2, v0, a0)
+    p, v, a = path.sample(0.0)
+    np.testing.assert_allclose(p, p0, atol=1e-12)
+    np.testing.assert_allclose(v, v0, atol=1e-12)
+    np.testing.assert_allclose(a, 0.0, atol=1e-12)  # C1 start: the acceleration steps
+    assert path.peak_speed(4000) <= 0.2 * 1.0002
+
+
 # --- orientation error, task inertia, damping ------------------------------------------------
 
 
