@@ -5,7 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
-BENCHMARKS = ("benchmarks.bench_calibration", "benchmarks.bench_live_latency", "benchmarks.bench_events")
+BENCHMARKS = (
+    "benchmarks.bench_calibration",
+    "benchmarks.bench_live_latency",
+    "benchmarks.bench_events",
+    "benchmarks.bench_reaching",
+)
 
 
 def main() -> int:

@@ -67,9 +67,10 @@ JOINT_RANGES_RAD = (
 )
 TIMESTEP_S = 0.001  # 1 kHz: one physics step per control step
 
-# The participant's forearm on the cuff: 1.5-2 kg for an adult (about 1.6 % of body mass
-# with the hand, Winter's anthropometric tables), 1.75 kg by default; a 25 cm long, 4 cm
-# radius solid cylinder.
+# The participant's forearm on the cuff: forearm and hand are 1.6 % + 0.6 % of body mass
+# (Winter, "Biomechanics and Motor Control of Human Movement", segment tables): 1.5-2 kg for
+# a 70-90 kg adult, 1.75 kg by default; a 25 cm long (forearm length ~ 0.146 x height), 4 cm
+# radius solid cylinder. The elbow end is not supported (see the module docstring).
 DEFAULT_LOAD_KG = 1.75
 MAX_LOAD_KG = 3.0
 FOREARM_LENGTH_M = 0.25
