@@ -110,6 +110,7 @@ class PandaSim:
         self.path: QuinticPath | None = None
         self.last_ratio = 0.0
         self.max_ratio = 0.0
+        self._fresh = False
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
@@ -121,19 +122,32 @@ class PandaSim:
         self.max_ratio = 0.0
         self.data.qpos[self._qa] = self.models.q_home
         mujoco.mj_forward(self.model, self.data)
+        self._fresh = True
         self.hold_here()
 
     @property
     def q(self) -> FloatArray:
         return np.asarray(self.data.qpos[self._qa], dtype=np.float64).copy()
 
+    def _refresh(self) -> None:
+        """Bring the plant's positions up to date: after ``mj_step`` MuJoCo's derived quantities
+        (site poses) still describe the state before the step's integration, 1 ms old."""
+        if not self._fresh:
+            mujoco.mj_kinematics(self.model, self.data)
+            mujoco.mj_comPos(self.model, self.data)
+            self._fresh = True
+
     def cuff_m(self) -> FloatArray:
+        """The cuff's position now [m] (plant)."""
+        self._refresh()
         return np.asarray(self.data.site_xpos[self.plant.cuff_site_id], dtype=np.float64).copy()
 
     def cuff_rot(self) -> FloatArray:
+        self._refresh()
         return np.asarray(self.data.site_xmat[self.plant.cuff_site_id], dtype=np.float64).reshape(3, 3).copy()
 
     def cuff_velocity_m_s(self) -> FloatArray:
+        self._refresh()
         jacp = np.zeros((3, self.model.nv))
         mujoco.mj_jacSite(self.model, self.data, jacp, None, self.plant.cuff_site_id)
         return np.asarray(jacp @ self.data.qvel, dtype=np.float64)
@@ -209,6 +223,7 @@ class PandaSim:
         res = self.controller.torque(snap, CartesianTarget(p_d, v_d, self.rot_d))
         d.ctrl[self._act] = res.tau_cmd_nm
         mujoco.mj_step(m, d)
+        self._fresh = False
         self.steps += 1
         self.time_s = self.steps * self.timestep_s
         self.last_ratio = res.tau_ratio_max
