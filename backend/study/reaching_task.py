@@ -103,26 +103,32 @@ def schedule(
     n_targets: int,
     *,
     pattern: tuple[int, ...] = (0, 2, 4),
-    repeats: int = 3,
-    random_between: int = 2,
+    cycles: int = 3,
+    blocks: int = 2,
+    random_between: int = 3,
     seed: int = 0,
 ) -> list[int]:
-    """A lighting schedule with a recurring pattern: ``repeats`` copies of ``pattern``,
-    each followed by ``random_between`` random targets (never the same twice in a row),
-    so a user who spots the pattern can teach it to the robot (subroutine 3)."""
+    """A lighting schedule with a recurring pattern (paper 001: "in the button lightning
+    schedule, there were some recurrent sequences"): ``blocks`` times, the pattern lit
+    ``cycles`` times in a row and then ``random_between`` random targets (never the same
+    twice in a row, never the pattern's first). A user who spots the pattern can teach one
+    cycle to the robot and let it replay the rest (subroutine 3)."""
     if n_targets < 2:
         raise InputDataError("need at least two targets")
-    if not pattern or any(not 0 <= p < n_targets for p in pattern):
-        raise InputDataError(f"pattern {pattern} must name targets 0..{n_targets - 1}")
-    if any(a == b for a, b in zip(pattern, pattern[1:], strict=False)):
-        raise InputDataError("a pattern must not light the same target twice in a row")
-    if repeats < 1 or random_between < 0:
-        raise InputDataError("repeats must be >= 1 and random_between >= 0")
+    if len(pattern) < 2 or any(not 0 <= p < n_targets for p in pattern):
+        raise InputDataError(f"pattern {pattern} must name at least two of the targets 0..{n_targets - 1}")
+    if any(a == b for a, b in zip(pattern, (*pattern[1:], pattern[0]), strict=True)):
+        raise InputDataError(
+            "a pattern must not light the same target twice in a row, nor end where it starts"
+        )
+    if cycles < 1 or blocks < 1 or random_between < 0:
+        raise InputDataError("cycles and blocks must be >= 1, random_between >= 0")
+    if random_between and n_targets < 3:
+        raise InputDataError("random targets between the blocks need at least three targets")
     rng = np.random.default_rng(seed)
     out: list[int] = []
-    for _ in range(repeats):
-        for p in pattern:
-            out.append(p)
+    for _ in range(blocks):
+        out.extend(pattern * cycles)
         for _ in range(random_between):
             choices = [i for i in range(n_targets) if i != out[-1] and i != pattern[0]]
             out.append(int(rng.choice(choices)))
@@ -224,6 +230,11 @@ class GuidedReachingRun:
     @property
     def lit(self) -> Target | None:
         return self.panel.targets[self.order[self._i]] if self.phase is RunPhase.LIT else None
+
+    @property
+    def results(self) -> tuple[ReachResult, ...]:
+        """The reaches scored so far."""
+        return tuple(self._results)
 
     @property
     def progress(self) -> tuple[int, int]:

@@ -37,15 +37,18 @@ def test_bad_panels_are_refused() -> None:
         TargetPanel((Target("a", 100, 100, 40), Target("a", 500, 100, 40)), PLANE)
 
 
-def test_the_schedule_repeats_its_pattern_with_random_targets_between() -> None:
-    order = schedule(6, pattern=(0, 2, 4), repeats=3, random_between=2, seed=1)
-    assert len(order) == 15
-    for k in range(3):
-        assert order[5 * k : 5 * k + 3] == [0, 2, 4]
+def test_the_schedule_repeats_its_pattern_in_blocks_with_random_targets_between() -> None:
+    order = schedule(6, pattern=(0, 2, 4), cycles=3, blocks=2, random_between=2, seed=1)
+    assert len(order) == 2 * (9 + 2)
+    for block in (0, 11):
+        assert order[block : block + 9] == [0, 2, 4] * 3
+        assert 0 not in order[block + 9 : block + 11]
     assert all(a != b for a, b in zip(order, order[1:], strict=False))
-    assert order == schedule(6, pattern=(0, 2, 4), repeats=3, random_between=2, seed=1)
+    assert order == schedule(6, pattern=(0, 2, 4), cycles=3, blocks=2, random_between=2, seed=1)
     with pytest.raises(InputDataError):
         schedule(6, pattern=(0, 0, 1))
+    with pytest.raises(InputDataError):
+        schedule(6, pattern=(0, 1, 0))
     with pytest.raises(InputDataError):
         schedule(3, pattern=(0, 5))
 
@@ -75,7 +78,7 @@ def _hand_path(
 
 def test_a_run_scores_each_reach_and_totals_the_subroutine() -> None:
     panel = TargetPanel.grid(PLANE)
-    order = schedule(6, repeats=2, random_between=1, seed=2)
+    order = schedule(6, cycles=1, blocks=2, random_between=1, seed=2)
     run = GuidedReachingRun(panel, order, Subroutine.WITH_SUPPORT, timeout_s=5.0, press_s=0.3, gap_s=0.5)
     run.start(0.0)
     assert run.lit is not None and run.lit.name == panel.targets[order[0]].name

@@ -1,0 +1,266 @@
+"""One guided-reaching subroutine of paper 001, from gaze sample to arm and score.
+
+Data flow per control step (``step``, 100 Hz by default; the arm's impedance loop runs
+at 1 kHz inside the world's ``advance_to``):
+
+  PlaneGazeSource.poll -> WorkspaceMode.on_sample -> intents (MoveTo, Stop)
+  ArmDevice.state     -> WorkspaceMode.on_arm_state (arrival, replay timing)
+  intents -> SafetySupervisor.check_move -> ArmDevice.send / stop
+  hand position on the plane -> GuidedReachingRun.update (press, time, success)
+
+Subroutine 1 ("without the robot's help") runs the experiment with the arm holding its
+rest pose and the participant's own hand; 2 and 3 let gaze drive the arm (3 with the
+learning buttons). Safety: the supervisor refuses targets outside the arm's volume and
+caps the speed; a watchdog holds the arm when valid gaze stops arriving; the emergency
+stop latches in the supervisor and halts the arm at once.
+
+``ReachingSession`` is driven in simulated time (``step``) by tests and benchmarks, and
+by ``ReachingRunner`` (a thread paced to the wall clock) in the console.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from backend.control.buttons import ButtonLayout
+from backend.control.intents import MoveTo, Stop
+from backend.control.safety import Approved, SafetySupervisor
+from backend.control.workspace_mode import (
+    Phase,
+    Selection,
+    WorkspaceIntent,
+    WorkspaceMode,
+    WorkspaceModeConfig,
+)
+from backend.study.reaching_task import (
+    GuidedReachingRun,
+    ReachResult,
+    RunPhase,
+    RunResult,
+    Subroutine,
+    TargetPanel,
+)
+from backend.types import ArmCommand, Vec3
+from sim.reaching_world import HOVER_M, ReachingWorld, SimReacher
+
+log = logging.getLogger(__name__)
+
+CONTROL_DT_S = 0.01
+WATCHDOG_S = 1.0  # longer than a blink (<= 0.4 s), short enough to hold the arm on lost gaze
+MAX_SPEED_CM_S = 15.0  # carrying a person's arm: well under the Panda's 25 cm/s device cap
+
+
+@dataclass(frozen=True)
+class ReachingState:
+    """What the console shows of a running subroutine."""
+
+    subroutine: int
+    t_s: float
+    phase: str  # the run: ready, lit, done
+    mode: str  # the workspace mode: idle, reaching, learning, replaying, resting
+    lit: str | None
+    done: int
+    total: int
+    gaze_px: tuple[float, float] | None
+    hand_px: tuple[float, float]
+    cuff_cm: Vec3
+    learned: int
+    estopped: bool
+    last_refusal: str | None
+    reaches: tuple[ReachResult, ...]
+
+
+class ReachingSession:
+    def __init__(
+        self,
+        world: ReachingWorld,
+        panel: TargetPanel,
+        order: list[int],
+        subroutine: Subroutine,
+        layout: ButtonLayout,
+        *,
+        pattern: tuple[int, ...] = (),
+        timeout_s: float = 30.0,
+    ) -> None:
+        self.world = world
+        self.subroutine = subroutine
+        self.layout = layout
+        self.run = GuidedReachingRun(panel, order, subroutine, timeout_s=timeout_s)
+        arm = world.arm
+        self.supervisor = SafetySupervisor(
+            arm.reach_volume, max_sd_cm=1e9, max_speed_cm_s=MAX_SPEED_CM_S, watchdog_s=WATCHDOG_S
+        )
+        config = WorkspaceModeConfig(
+            rate_hz=world.tracker.nominal_rate_hz,
+            viewing_distance_m=0.45,
+            target_height_m=HOVER_M,
+        )
+        rest = world.plane.to_base_cm(world.board.size_px[0], world.board.size_px[1] * 0.5, HOVER_M)
+        self.rest_cm = arm.reach_volume.clamp(rest)
+        self.mode = WorkspaceMode(world.plane, layout, self.rest_cm, config)
+        self.reacher = SimReacher(world, self.run, layout, pattern)
+        self.selections: deque[Selection] = deque(maxlen=200)
+        self._last_refusal: str | None = None
+        self._watchdog_tripped = False
+        self._lock = threading.RLock()
+        self._started = False
+
+    # -- driving --------------------------------------------------------------------------------
+    def start(self) -> None:
+        with self._lock:
+            t = self.world.clock.now()
+            self.supervisor.reset_watchdog()
+            self.supervisor.gaze_seen(t)
+            self.run.start(t)
+            self._started = True
+
+    @property
+    def finished(self) -> bool:
+        return self.run.phase is RunPhase.DONE
+
+    def step(self, dt_s: float = CONTROL_DT_S) -> None:
+        """Let ``dt_s`` of simulated time pass and act on what happened in it."""
+        with self._lock:
+            if not self._started:
+                self.start()
+            if self.finished:
+                return
+            world = self.world
+            t = world.clock.now() + dt_s
+            world.advance_to(t)
+            self.reacher.step(t)
+            intents: list[WorkspaceIntent] = []
+            for sample in world.tracker.poll():
+                if sample.valid:
+                    self.supervisor.gaze_seen(sample.t_s)
+                if self.subroutine is not Subroutine.WITHOUT_ROBOT:
+                    intents += self.mode.on_sample(sample)
+            if self.subroutine is not Subroutine.WITHOUT_ROBOT:
+                intents += self.mode.on_arm_state(world.arm.state())
+            self._watchdog(t)
+            for intent in intents:
+                self._execute(intent)
+            for selection in self.mode.poll_selections():
+                self.selections.append(selection)
+                if selection.accepted and selection.kind == "button":
+                    self.reacher.heard(t, selection.name)
+            self.run.update(t, *self.reacher.hand_px(t))
+
+    def run_to_end(self, max_s: float = 3600.0) -> RunResult:
+        """Step in simulated time until the subroutine is done (tests, benchmarks)."""
+        t_end = self.world.clock.now() + max_s
+        while not self.finished:
+            if self.world.clock.now() > t_end:
+                raise TimeoutError(f"the subroutine did not finish within {max_s:.0f} s of simulated time")
+            self.step()
+        return self.run.result()
+
+    def emergency_stop(self) -> None:
+        """Latches in the supervisor; the arm holds where it is, from any thread."""
+        self.supervisor.emergency_stop()
+        self.world.arm.stop()
+
+    def reset_emergency_stop(self) -> None:
+        with self._lock:
+            self.supervisor.reset_emergency_stop()
+            self.world.arm.resume()
+
+    # -- internals --------------------------------------------------------------------------------
+    def _execute(self, intent: WorkspaceIntent) -> None:
+        arm = self.world.arm
+        if isinstance(intent, Stop):
+            arm.stop()
+            return
+        if not isinstance(intent, MoveTo):
+            return
+        verdict = self.supervisor.check_move(intent)
+        if not isinstance(verdict, Approved):
+            self._last_refusal = verdict.reason
+            log.info("reach refused: %s", verdict.reason)
+            for follow in self.mode.on_refused(intent.t_s, verdict.reason):
+                if isinstance(follow, Stop):
+                    arm.stop()
+            return
+        if arm.state().stopped:
+            arm.resume()
+        arm.send(ArmCommand(intent.t_s, verdict.xyz_cm, None, verdict.max_speed_cm_s))
+
+    def _watchdog(self, t_s: float) -> None:
+        if self.subroutine is Subroutine.WITHOUT_ROBOT:
+            return
+        stale = self.supervisor.gaze_stale(t_s)
+        if stale and not self._watchdog_tripped:
+            self._watchdog_tripped = True
+            self.world.arm.stop()
+            log.info("no valid gaze for %.1f s: arm held", self.supervisor.watchdog_s)
+        elif not stale:
+            self._watchdog_tripped = False
+
+    # -- state for the console ------------------------------------------------------------------
+    def state(self) -> ReachingState:
+        with self._lock:
+            t = self.world.clock.now()
+            lit = self.run.lit
+            done, total = self.run.progress
+            snap = self.mode.snapshot()
+            return ReachingState(
+                int(self.subroutine),
+                t,
+                self.run.phase.value,
+                snap.phase.value if self.subroutine is not Subroutine.WITHOUT_ROBOT else Phase.IDLE.value,
+                lit.name if lit is not None else None,
+                done,
+                total,
+                snap.last_gaze_px,
+                self.reacher.hand_px(t),
+                self.world.arm.state().ee_xyz_cm,
+                len(snap.sequence),
+                self.supervisor.estopped,
+                self._last_refusal,
+                tuple(self.run.results),
+            )
+
+
+class ReachingRunner:
+    """Paces a session to the wall clock in its own thread (the console's simulated rig)."""
+
+    def __init__(self, session: ReachingSession, time_scale: float = 1.0, on_done: object = None) -> None:
+        self.session = session
+        self.time_scale = time_scale
+        self._on_done = on_done
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="reaching", daemon=True)
+        self.error: str | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout_s)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def _loop(self) -> None:
+        s = self.session
+        wall0 = time.monotonic()
+        sim0 = s.world.clock.now()
+        try:
+            s.start()
+            while not self._stop.is_set() and not s.finished:
+                target = sim0 + (time.monotonic() - wall0) * self.time_scale
+                while s.world.clock.now() < target and not s.finished and not self._stop.is_set():
+                    s.step()
+                time.sleep(CONTROL_DT_S / 2)
+            if s.finished and callable(self._on_done):
+                self._on_done(s.run.result())
+        except Exception as exc:  # the arm must not be left moving on a failure
+            log.exception("reaching run failed")
+            self.error = f"{type(exc).__name__}: {exc}"
+            s.emergency_stop()
