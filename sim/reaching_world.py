@@ -24,7 +24,7 @@ from backend.clock import SimClock
 from backend.control.buttons import ButtonAction, ButtonLayout
 from backend.control.workspace import WorkspacePlane
 from backend.study.reaching_task import GuidedReachingRun, Subroutine, TargetPanel
-from backend.types import Vec3
+from backend.types import Vec3, WorkVolume
 from sim.panda_model import DEFAULT_LOAD_KG, PandaSource
 from sim.panda_sim import PandaArm
 from sim.remote_tracker import PlaneGeometry, SimRemoteTracker
@@ -49,6 +49,14 @@ def plane_in_base(board: PlaneGeometry = BOARD, base_in_world_cm: Vec3 = BASE_IN
     )
 
 
+def board_volume(plane: WorkspacePlane, hover_m: float = HOVER_M, margin_cm: float = 2.0) -> WorkVolume:
+    w, h = plane.size_px
+    pts = [plane.to_base_cm(x, y, d) for x, y in ((0, 0), (w, 0), (w, h), (0, h)) for d in (0.0, hover_m)]
+    lo = Vec3(*(min(p[i] for p in pts) - margin_cm for i in range(3)))
+    hi = Vec3(*(max(p[i] for p in pts) + margin_cm for i in range(3)))
+    return WorkVolume(lo, hi)
+
+
 def base_to_world_cm(p_base_cm: Vec3, base_in_world_cm: Vec3 = BASE_IN_WORLD_CM) -> Vec3:
     return Vec3(
         p_base_cm.x + base_in_world_cm.x, p_base_cm.y + base_in_world_cm.y, p_base_cm.z + base_in_world_cm.z
@@ -65,6 +73,9 @@ class ReachingWorld:
         self.board = BOARD
         self.plane = plane_in_base()
         self.arm = PandaArm(source, load_kg, clock=self.clock)
+        # The arm may go where the board's targets are, and no further: the box around the
+        # board's hover points, 2 cm of margin (the supervisor refuses anything outside).
+        self.arm.reach_volume = board_volume(self.plane)
         self.tracker = SimRemoteTracker(seed=seed, plane=self.board, clock=self.clock)
         self.arm.open()
         self.tracker.open()
