@@ -11,7 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import calibration, control, devices, pages, participants, sim
+from backend.api import calibration, control, devices, pages, participants, reaching, sim
 from backend.config import Settings
 from backend.errors import (
     CalibrationError,
@@ -23,6 +23,7 @@ from backend.errors import (
     VergenceError,
 )
 from backend.gaze.detection import warm_up
+from backend.runtime.reaching import ReachingService
 from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 
@@ -49,6 +50,9 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         system = VergenceSystem(settings, store)
         app.state.store = store
         app.state.system = system
+        app.state.reaching = reaching_service = ReachingService(
+            store, settings.reaching, time_scale=settings.sim.time_scale
+        )
         app.state.viser_port = None
         scene_server = None
         try:
@@ -65,6 +69,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
                 app.state.viser_port = scene_server.get_port()
             yield
         finally:
+            reaching_service.close()
             system.close()
             if scene_server is not None:
                 scene_server.stop()
@@ -73,7 +78,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
     app = FastAPI(
         title="Vergence",
         version="0.1.0",
-        description="Operator console for gaze-controlled assistive robotics: the 3-D gaze cursor.",
+        description="Operator console for gaze-controlled assistive robotics: the 3-D gaze cursor and gaze-assisted reaching.",
         lifespan=lifespan,
         openapi_url="/api/v1/openapi.json",
         docs_url="/api/v1/docs",
@@ -84,7 +89,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         status = next((code for cls, code in _STATUS.items() if isinstance(exc, cls)), 400)
         return JSONResponse({"detail": str(exc)}, status_code=status)
 
-    for module in (devices, participants, calibration, control, sim):
+    for module in (devices, participants, calibration, control, sim, reaching):
         app.include_router(module.router, prefix="/api/v1")
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=str(pages.FRONTEND_DIR / "static")), name="static")

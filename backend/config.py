@@ -58,6 +58,19 @@ class ServerSettings(BaseModel):
     enable_viser: bool = True
 
 
+class ReachingSettings(BaseModel):
+    """The guided reaching experiment (paper 001 sec. III-B) on the simulated rig."""
+
+    # The lighting schedule: the recurring pattern lit `cycles` times in a row, `blocks`
+    # times, with `random_between` random targets after each block.
+    cycles: int = Field(3, ge=1, le=10)
+    blocks: int = Field(2, ge=1, le=10)
+    random_between: int = Field(3, ge=0, le=10)
+    # A lit target not pressed within this long counts as failed [s].
+    timeout_s: float = Field(30.0, gt=1.0, le=300.0)
+    participant_seed: int = 7
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VERGENCE_", env_nested_delimiter="__")
 
@@ -68,6 +81,7 @@ class Settings(BaseSettings):
     calibration: CalibrationSettings = CalibrationSettings()
     control: ControlSettings = ControlSettings()
     server: ServerSettings = ServerSettings()
+    reaching: ReachingSettings = ReachingSettings()
 
     @property
     def resolved_database_url(self) -> str:

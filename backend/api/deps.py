@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
+from backend.runtime.reaching import ReachingService
 from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 
@@ -20,5 +21,11 @@ def _store(request: Request) -> Store:
     return store
 
 
+def _reaching(request: Request) -> ReachingService:
+    service: ReachingService = request.app.state.reaching
+    return service
+
+
+ReachingDep = Annotated[ReachingService, Depends(_reaching)]
 SystemDep = Annotated[VergenceSystem, Depends(_system)]
 StoreDep = Annotated[Store, Depends(_store)]

@@ -24,8 +24,11 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+from backend.config import ReachingSettings
 from backend.control.buttons import ButtonLayout
 from backend.control.intents import MoveTo, Stop
 from backend.control.safety import Approved, SafetySupervisor
@@ -36,6 +39,7 @@ from backend.control.workspace_mode import (
     WorkspaceMode,
     WorkspaceModeConfig,
 )
+from backend.errors import ConflictError, InputDataError
 from backend.study.reaching_task import (
     GuidedReachingRun,
     ReachResult,
@@ -43,15 +47,18 @@ from backend.study.reaching_task import (
     RunResult,
     Subroutine,
     TargetPanel,
+    schedule,
 )
+from backend.study.store import Store
 from backend.types import ArmCommand, Vec3
-from sim.reaching_world import HOVER_M, ReachingWorld, SimReacher
+from sim.reaching_world import BOARD, HOVER_M, ReachingWorld, SimReacher, default_panel
 
 log = logging.getLogger(__name__)
 
 CONTROL_DT_S = 0.01
 WATCHDOG_S = 1.0  # longer than a blink (<= 0.4 s), short enough to hold the arm on lost gaze
 MAX_SPEED_CM_S = 15.0  # carrying a person's arm: well under the Panda's 25 cm/s device cap
+PATTERN = (0, 2, 4)  # the schedule's recurring pattern on the default 2 x 3 panel
 
 
 @dataclass(frozen=True)
@@ -228,7 +235,12 @@ class ReachingSession:
 class ReachingRunner:
     """Paces a session to the wall clock in its own thread (the console's simulated rig)."""
 
-    def __init__(self, session: ReachingSession, time_scale: float = 1.0, on_done: object = None) -> None:
+    def __init__(
+        self,
+        session: ReachingSession,
+        time_scale: float = 1.0,
+        on_done: Callable[[RunResult], None] | None = None,
+    ) -> None:
         self.session = session
         self.time_scale = time_scale
         self._on_done = on_done
@@ -258,9 +270,127 @@ class ReachingRunner:
                 while s.world.clock.now() < target and not s.finished and not self._stop.is_set():
                     s.step()
                 time.sleep(CONTROL_DT_S / 2)
-            if s.finished and callable(self._on_done):
+            if s.finished and self._on_done is not None:
                 self._on_done(s.run.result())
         except Exception as exc:  # the arm must not be left moving on a failure
             log.exception("reaching run failed")
             self.error = f"{type(exc).__name__}: {exc}"
             s.emergency_stop()
+
+
+class ReachingService:
+    """The console's guided-reaching experiment: layouts per study, one run at a time on the
+    simulated rig, results stored per study and participant when a run finishes."""
+
+    def __init__(
+        self, store: Store, settings: ReachingSettings | None = None, *, time_scale: float = 1.0
+    ) -> None:
+        self.store = store
+        self.settings = settings or ReachingSettings()
+        self.time_scale = time_scale
+        self.panel = default_panel()
+        self.pattern = PATTERN
+        self._lock = threading.Lock()
+        self._runner: ReachingRunner | None = None
+        self._context: tuple[int, int, int] | None = None  # study, participant, subroutine
+        self._last_saved: int | None = None
+        self._saved_error: str | None = None
+
+    # -- layouts ----------------------------------------------------------------------------
+    def layout(self, study_id: int) -> ButtonLayout:
+        stored = self.store.button_layout(study_id)
+        if stored is None:
+            return ButtonLayout.paper_default(BOARD.size_px)
+        return ButtonLayout.from_dict(stored)
+
+    def save_layout(self, study_id: int, data: dict[str, Any]) -> ButtonLayout:
+        layout = ButtonLayout.from_dict(data)  # validated: InputDataError names the problem
+        if tuple(layout.plane_size_px) != tuple(BOARD.size_px):
+            raise InputDataError(
+                f"the layout is for a {tuple(layout.plane_size_px)} px plane; this workspace is {BOARD.size_px} px"
+            )
+        self.store.set_button_layout(study_id, layout.to_dict())
+        return layout
+
+    # -- runs ---------------------------------------------------------------------------------
+    def start(self, study_id: int, participant_id: int, subroutine: int) -> ReachingState:
+        self.store.get_study(study_id)
+        self.store.get_participant(participant_id)
+        try:
+            sub = Subroutine(subroutine)
+        except ValueError:
+            raise InputDataError(f"subroutine must be 1, 2 or 3, got {subroutine}") from None
+        with self._lock:
+            if self._runner is not None and self._runner.alive:
+                raise ConflictError("a reaching run is in progress: stop it or let it finish first")
+            cfg = self.settings
+            world = ReachingWorld(seed=cfg.participant_seed)
+            order = schedule(
+                len(self.panel.targets),
+                pattern=self.pattern,
+                cycles=cfg.cycles,
+                blocks=cfg.blocks,
+                random_between=cfg.random_between,
+                seed=participant_id,
+            )
+            session = ReachingSession(
+                world, self.panel, order, sub, self.layout(study_id), pattern=self.pattern, timeout_s=cfg.timeout_s
+            )
+            self._context = (study_id, participant_id, int(sub))
+            self._saved_error = None
+            self._last_saved = None
+            self._runner = ReachingRunner(session, self.time_scale, on_done=self._save)
+            self._runner.start()
+            return session.state()
+
+    def _save(self, result: RunResult) -> None:
+        assert self._context is not None
+        study_id, participant_id, _ = self._context
+        try:
+            self._last_saved = self.store.add_reaching_run(study_id, participant_id, result.to_dict()).id
+        except Exception as exc:  # reported in the state; the run itself is over
+            log.exception("could not store the reaching run")
+            self._saved_error = str(exc)
+
+    def stop(self) -> None:
+        """Abandon the run (nothing is stored); the arm holds."""
+        with self._lock:
+            runner = self._runner
+        if runner is not None:
+            runner.session.world.arm.stop()
+            runner.stop()
+
+    def emergency_stop(self) -> None:
+        runner = self._runner
+        if runner is not None:
+            runner.session.emergency_stop()
+
+    def reset_emergency_stop(self) -> None:
+        runner = self._runner
+        if runner is not None:
+            runner.session.reset_emergency_stop()
+
+    def state(self) -> ReachingState | None:
+        runner = self._runner
+        return None if runner is None else runner.session.state()
+
+    def status(self) -> dict[str, Any]:
+        runner = self._runner
+        return {
+            "running": runner is not None and runner.alive,
+            "error": None if runner is None else runner.error,
+            "saved_run_id": self._last_saved,
+            "save_error": self._saved_error,
+            "context": self._context,
+        }
+
+    def take_selections(self) -> list[Selection]:
+        runner = self._runner
+        if runner is None:
+            return []
+        out = list(runner.session.selections)
+        runner.session.selections.clear()
+        return out
+
+    def close(self) -> None:
+        self.stop()

@@ -1,0 +1,114 @@
+"""The guided-reaching API against the real app: layouts per study, a run on the simulated
+Panda rig (fast simulated time), results stored and listed, bad input refused."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.app import create_app
+from backend.config import Settings
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    settings = Settings(
+        data_dir=tmp_path,
+        sim={"arm_model": "builtin", "time_scale": 100.0},
+        server={"enable_viser": False},
+        reaching={"cycles": 1, "blocks": 1, "random_between": 1},
+    )
+    with TestClient(create_app(settings, start_threads=False)) as c:
+        yield c
+
+
+def test_the_layout_is_the_papers_until_a_study_saves_its_own(client: TestClient) -> None:
+    ws = client.get("/api/v1/reaching/workspace").json()
+    assert [b["name"] for b in ws["layout"]["buttons"]] == ["L", "S", "RP"]
+    assert not ws["stored"] and len(ws["targets"]) == 6
+    study = client.post("/api/v1/studies", json={"name": "pilot"}).json()
+    layout = ws["layout"]
+    layout["buttons"][0]["x_px"] += 20
+    layout["buttons"].append(
+        {
+            "name": "Help",
+            "action": "custom",
+            "x_px": 10,
+            "y_px": 10,
+            "width_px": 100,
+            "height_px": 60,
+            "dwell_s": 1.5,
+        }
+    )
+    saved = client.put(f"/api/v1/reaching/layout?study_id={study['id']}", json=layout)
+    assert saved.status_code == 200, saved.text
+    again = client.get(f"/api/v1/reaching/workspace?study_id={study['id']}").json()
+    assert again["stored"] and again["layout"] == layout
+    # The default study still has the paper's layout.
+    assert not client.get("/api/v1/reaching/workspace").json()["stored"]
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        (lambda b: b.__setitem__("x_px", 5000), "outside"),
+        (lambda b: b.__setitem__("dwell_s", 0.05), "dwell"),
+        (lambda b: b.__setitem__("action", "explode"), "action"),
+        (lambda b: b.__setitem__("width_px", -5), "positive"),
+    ],
+)
+def test_a_bad_layout_is_refused_and_the_stored_one_kept(client: TestClient, change, words: str) -> None:  # type: ignore[no-untyped-def]
+    layout = client.get("/api/v1/reaching/workspace").json()["layout"]
+    good = client.put("/api/v1/reaching/layout", json=layout)
+    assert good.status_code == 200
+    change(layout["buttons"][1])
+    r = client.put("/api/v1/reaching/layout", json=layout)
+    assert r.status_code == 422 and words in r.json()["detail"]
+    assert client.get("/api/v1/reaching/workspace").json()["layout"]["buttons"][1]["x_px"] != 5000
+
+
+def test_a_run_reaches_every_target_and_is_stored(client: TestClient) -> None:
+    pid = client.post("/api/v1/participants", json={"code": "P01"}).json()["id"]
+    assert (
+        client.post("/api/v1/reaching/runs", json={"participant_id": 99, "subroutine": 2}).status_code == 404
+    )
+    assert (
+        client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 4}).status_code == 422
+    )
+    r = client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2})
+    assert r.status_code == 201, r.text
+    assert (
+        client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).status_code == 409
+    )
+    deadline = time.monotonic() + 120
+    heard: list[str] = []
+    while True:
+        s = client.get("/api/v1/reaching/state").json()
+        heard += [x["name"] for x in s["selections"]]
+        if not s["running"]:
+            break
+        assert time.monotonic() < deadline, "the run did not finish"
+        time.sleep(0.2)
+    assert s["error"] is None and s["saved_run_id"] is not None
+    assert s["done"] == s["total"] == 4
+    assert "target" in heard
+    runs = client.get(f"/api/v1/reaching/results?participant_id={pid}").json()
+    assert len(runs) == 1 and runs[0]["subroutine"] == 2 and runs[0]["success_rate"] == 1.0
+    assert len(runs[0]["reaches"]) == 4 and all(x["duration_s"] > 0 for x in runs[0]["reaches"])
+
+
+def test_stop_and_emergency_stop(client: TestClient) -> None:
+    pid = client.post("/api/v1/participants", json={"code": "P02"}).json()["id"]
+    client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2})
+    s = client.post("/api/v1/reaching/estop").json()
+    assert s["estopped"]
+    s = client.post("/api/v1/reaching/estop/reset").json()
+    assert not s["estopped"]
+    client.post("/api/v1/reaching/stop")
+    time.sleep(0.3)
+    assert not client.get("/api/v1/reaching/state").json()["running"]
+    assert client.get("/api/v1/reaching/results").json() == []  # an abandoned run is not stored
