@@ -65,7 +65,9 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
             if settings.server.enable_viser:
                 from backend.view3d.live import start_live_view  # Viser only where the console runs
 
-                scene_server = start_live_view(system, settings.server.host, settings.server.viser_port)
+                scene_server = start_live_view(
+                    system, settings.server.host, settings.server.viser_port, reaching_service
+                )
                 app.state.viser_port = scene_server.get_port()
             yield
         finally:

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -45,6 +45,7 @@ import numpy.typing as npt
 from backend.errors import InputDataError
 from backend.types import ArmCommand, ArmState, GripperState, Vec3, WorkVolume
 from sim.arm_model import ArmModel, load_arm_model
+from sim.mj_view import ViewGeom, ViewGeoms
 
 log = logging.getLogger(__name__)
 
@@ -108,41 +109,6 @@ class IkResult:
     pitch_error_rad: float
     iterations: int
     converged: bool
-
-
-@dataclass(frozen=True, slots=True)
-class ViewGeom:
-    """One visual geom and its current pose, for the 3-D view (Viser), in centimetres.
-
-    Field names and conventions match ``backend.view3d.snapshot.ArmGeom``: ``size_cm`` is
-    MuJoCo's ``geom_size`` in cm (box: half-extents; sphere: radius; capsule and cylinder:
-    radius and half-length along local z; plane: half-extents in x, y). ``pos_cm`` and
-    ``quat_wxyz`` are the geom frame in the world. A mesh carries its vertices [cm, geom
-    frame] and triangle faces; the arrays are shared between calls (read-only), so a viewer
-    can key its handles on them.
-    """
-
-    name: str
-    type: str
-    size_cm: tuple[float, ...]
-    rgba: tuple[float, float, float, float]
-    pos_cm: Vec3
-    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-    mesh_vertices_cm: FloatArray | None = field(default=None, compare=False)
-    mesh_faces: npt.NDArray[np.int32] | None = field(default=None, compare=False)
-
-
-_GEOM_TYPE_NAMES = {
-    int(mujoco.mjtGeom.mjGEOM_PLANE): "plane",
-    int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
-    int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
-    int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoid",
-    int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
-    int(mujoco.mjtGeom.mjGEOM_BOX): "box",
-    int(mujoco.mjtGeom.mjGEOM_MESH): "mesh",
-}
-# Textured materials (the Menagerie's black-textured meshes) are drawn in this colour.
-_TEXTURED_RGBA = (0.15, 0.15, 0.15, 1.0)
 
 
 def setpoint_speed_cm_s(limit_cm_s: float) -> float:
@@ -463,7 +429,7 @@ class ArmSim:
         extra_s = float(np.max(lag_s)) - lag_s
         self._lag_alpha = self.control_period_s / (extra_s + self.control_period_s)
         self._vel6 = np.zeros(6)
-        self._mesh_cache: dict[int, tuple[FloatArray, npt.NDArray[np.int32]]] = {}
+        self._view = ViewGeoms(self.model)
         self._warned = [0] * len(self.data.warning)
         self.last_ik: IkResult | None = None
         self.reset()
@@ -787,69 +753,11 @@ class ArmSim:
     def geoms_for_view(
         self, include_objects: bool = False, include_table: bool = False
     ) -> tuple[ViewGeom, ...]:
-        """Every visual geom of the arm (and optionally objects and table) with its current pose [cm].
-
-        Visual geoms are those in groups 0-2 with non-zero alpha (the Menagerie keeps its
-        collision copies in group 3). Textured materials are reported in dark grey.
-        """
+        """Every visual geom of the arm (and optionally objects and table) with its current pose [cm]."""
         self._refresh()
-        m, d = self.model, self.data
         object_bodies = set(self.arm.object_body_ids.values())
-        out: list[ViewGeom] = []
-        quat = np.zeros(4)
-        for g in range(m.ngeom):
-            body = int(m.geom_bodyid[g])
-            if (body == 0 and not include_table) or (body in object_bodies and not include_objects):
-                continue
-            if m.geom_group[g] > 2:
-                continue
-            rgba = self._geom_rgba(g)
-            if rgba[3] <= 0.0:
-                continue
-            gtype = _GEOM_TYPE_NAMES.get(int(m.geom_type[g]))
-            if gtype is None:
-                continue
-            mujoco.mju_mat2Quat(quat, d.geom_xmat[g])
-            verts: FloatArray | None = None
-            faces: npt.NDArray[np.int32] | None = None
-            if gtype == "mesh":
-                verts, faces = self._mesh_arrays(int(m.geom_dataid[g]))
-            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
-            out.append(
-                ViewGeom(
-                    name=name,
-                    type=gtype,
-                    size_cm=tuple(float(s) * 100.0 for s in m.geom_size[g]),
-                    rgba=rgba,
-                    pos_cm=_cm(d.geom_xpos[g]),
-                    quat_wxyz=(float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])),
-                    mesh_vertices_cm=verts,
-                    mesh_faces=faces,
-                )
-            )
-        return tuple(out)
 
-    def _geom_rgba(self, g: int) -> tuple[float, float, float, float]:
-        m = self.model
-        mat = int(m.geom_matid[g])
-        if mat >= 0:
-            if bool(np.any(m.mat_texid[mat] >= 0)):
-                return _TEXTURED_RGBA
-            c = m.mat_rgba[mat]
-        else:
-            c = m.geom_rgba[g]
-        return (float(c[0]), float(c[1]), float(c[2]), float(c[3]))
+        def keep(body: int) -> bool:
+            return (body != 0 or include_table) and (body not in object_bodies or include_objects)
 
-    def _mesh_arrays(self, mesh_id: int) -> tuple[FloatArray, npt.NDArray[np.int32]]:
-        cached = self._mesh_cache.get(mesh_id)
-        if cached is None:
-            m = self.model
-            va, vn = int(m.mesh_vertadr[mesh_id]), int(m.mesh_vertnum[mesh_id])
-            fa, fn = int(m.mesh_faceadr[mesh_id]), int(m.mesh_facenum[mesh_id])
-            verts = np.array(m.mesh_vert[va : va + vn], dtype=np.float64) * 100.0
-            faces = np.array(m.mesh_face[fa : fa + fn], dtype=np.int32)
-            verts.setflags(write=False)
-            faces.setflags(write=False)
-            cached = (verts, faces)
-            self._mesh_cache[mesh_id] = cached
-        return cached
+        return self._view.geoms(self.data, keep)

@@ -25,6 +25,7 @@ from backend.control.buttons import ButtonAction, ButtonLayout
 from backend.control.workspace import WorkspacePlane
 from backend.study.reaching_task import GuidedReachingRun, Subroutine, TargetPanel
 from backend.types import Vec3, WorkVolume
+from sim.mj_view import ViewGeom, ViewGeoms
 from sim.panda_model import DEFAULT_LOAD_KG, PandaSource
 from sim.panda_sim import PandaArm
 from sim.remote_tracker import PlaneGeometry, SimRemoteTracker
@@ -79,6 +80,16 @@ class ReachingWorld:
         self.tracker = SimRemoteTracker(seed=seed, plane=self.board, clock=self.clock)
         self.arm.open()
         self.tracker.open()
+        self._view = ViewGeoms(self.arm.sim.model)
+
+    def view_geoms(self) -> tuple[ViewGeom, ...]:
+        """The Panda's visual geoms in the world frame [cm], for the 3-D view."""
+        with self.arm.lock:
+            plant = self.arm.sim
+            return self._view.geoms(plant.data, offset_cm=BASE_IN_WORLD_CM)
+
+    def base_to_world(self, p_base_cm: Vec3) -> Vec3:
+        return base_to_world_cm(p_base_cm)
 
     def advance_to(self, t_s: float) -> None:
         self.arm.advance_to(t_s)  # steps the 1 kHz loop and the shared clock

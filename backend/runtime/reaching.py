@@ -334,7 +334,13 @@ class ReachingService:
                 seed=participant_id,
             )
             session = ReachingSession(
-                world, self.panel, order, sub, self.layout(study_id), pattern=self.pattern, timeout_s=cfg.timeout_s
+                world,
+                self.panel,
+                order,
+                sub,
+                self.layout(study_id),
+                pattern=self.pattern,
+                timeout_s=cfg.timeout_s,
             )
             self._context = (study_id, participant_id, int(sub))
             self._saved_error = None
@@ -373,6 +379,12 @@ class ReachingService:
     def state(self) -> ReachingState | None:
         runner = self._runner
         return None if runner is None else runner.session.state()
+
+    @property
+    def session(self) -> ReachingSession | None:
+        """The session of the current or last run (the 3-D view shows it until the next)."""
+        runner = self._runner
+        return None if runner is None else runner.session
 
     def status(self) -> dict[str, Any]:
         runner = self._runner

@@ -13,10 +13,18 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from backend.runtime.reaching import ReachingService, ReachingSession
 from backend.runtime.system import VergenceSystem
-from backend.types import Vec3
+from backend.types import GripperState, Vec3, WorkVolume
 from backend.view3d.scene import Scene3D, start_viser
-from backend.view3d.snapshot import ArmGeom, GazeCursor, SceneObject, SceneSnapshot
+from backend.view3d.snapshot import (
+    ArmGeom,
+    GazeCursor,
+    PlaneItem,
+    SceneObject,
+    SceneSnapshot,
+    WorkspaceView,
+)
 
 log = logging.getLogger(__name__)
 
@@ -24,13 +32,19 @@ VIEW_HZ = 20.0
 
 
 class LiveView:
-    def __init__(self, system: VergenceSystem, scene: Scene3D) -> None:
+    def __init__(
+        self, system: VergenceSystem, scene: Scene3D, reaching: ReachingService | None = None
+    ) -> None:
         self.system = system
         self.scene = scene
+        self.reaching = reaching
         self._path_for: object | None = None
         self._path_cm: npt.NDArray[np.float64] | None = None
 
     def snapshot(self) -> SceneSnapshot:
+        session = self.reaching.session if self.reaching is not None else None
+        if session is not None:
+            return reaching_snapshot(session)
         system = self.system
         arm_state = system.arm.state()
         control = system.control_state()
@@ -104,9 +118,72 @@ class LiveView:
         self.scene.update(self.snapshot())
 
 
-def start_live_view(system: VergenceSystem, host: str, port: int) -> viser.ViserServer:
+def reaching_snapshot(session: ReachingSession) -> SceneSnapshot:
+    """The gaze-assisted reaching rig (paper 001) in the world frame: the Panda with its
+    cuff, the board with its gaze buttons and targets (the lit one highlighted), the gaze
+    point, the reach targets chosen so far and the learned sequence."""
+    world = session.world
+    board = world.board
+    st = session.state()
+    w, h = board.size_px
+    corners = (board.px_to_world(0, 0), board.px_to_world(w, 0), board.px_to_world(w, h), board.px_to_world(0, h))
+
+    def rect(x0: float, y0: float, x1: float, y1: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+        return (
+            board.px_to_world(x0, y0),
+            board.px_to_world(x1, y0),
+            board.px_to_world(x1, y1),
+            board.px_to_world(x0, y1),
+        )
+
+    items = [
+        PlaneItem(b.name, b.action.value, rect(b.x_px, b.y_px, b.x_px + b.width_px, b.y_px + b.height_px))
+        for b in session.layout.buttons
+    ]
+    items += [
+        PlaneItem(
+            t.name,
+            "target",
+            rect(t.x_px - t.radius_px, t.y_px - t.radius_px, t.x_px + t.radius_px, t.y_px + t.radius_px),
+            lit=st.lit == t.name,
+        )
+        for t in session.run.panel.targets
+    ]
+    mode = session.mode.snapshot()
+    learned = mode.sequence or mode.recording
+    arm = world.arm.state()
+    v = world.arm.reach_volume
+    volume = WorkVolume(world.base_to_world(v.min_cm), world.base_to_world(v.max_cm))
+    geoms = tuple(
+        ArmGeom(g.name, g.type, g.size_cm, g.rgba, g.pos_cm, g.quat_wxyz, g.mesh_vertices_cm, g.mesh_faces)  # type: ignore[arg-type]
+        for g in world.view_geoms()
+    )
+    return SceneSnapshot(
+        t_s=st.t_s,
+        work_volume=volume,
+        arm_geoms=geoms,
+        ee_xyz_cm=world.base_to_world(arm.ee_xyz_cm),
+        gripper=GripperState.ABSENT,
+        arm_moving=arm.moving,
+        eyes_cm=world.tracker.participant.eye_centres_world_cm,
+        command_target_cm=world.base_to_world(mode.goal_cm) if mode.goal_cm is not None else None,
+        workspace=WorkspaceView(
+            corners,
+            tuple(items),
+            gaze_cm=board.px_to_world(*st.gaze_px) if st.gaze_px is not None else None,
+            fixation_groups_cm=tuple(world.base_to_world(p) for p in mode.recording),
+            learned_path_cm=tuple(world.base_to_world(p) for p in learned),
+            state=st.mode,
+        ),
+        show_table=False,
+    )
+
+
+def start_live_view(
+    system: VergenceSystem, host: str, port: int, reaching: ReachingService | None = None
+) -> viser.ViserServer:
     server = start_viser(host, port)
-    view = LiveView(system, Scene3D(server))
+    view = LiveView(system, Scene3D(server), reaching)
     system.add_view_loop(view.tick, VIEW_HZ)
     log.info("3-D view on http://%s:%d/", host, server.get_port())
     return server

@@ -78,6 +78,7 @@ COLOUR_GRIPPER = {
     GripperState.OPEN: (60, 140, 220),
     GripperState.CLOSED: (220, 120, 40),
     GripperState.MOVING: (200, 190, 60),
+    GripperState.ABSENT: (120, 120, 130),
 }
 
 COLOUR_PLANE = (235, 232, 222)
@@ -426,7 +427,10 @@ class Scene3D:
         ee = snap.ee_xyz_cm
         self.ee_marker.visible = ee is not None and not snap.arm_geoms
         # The gripper's state is labelled only when it is not simply open, to keep the view calm.
-        self.ee_label.visible = ee is not None and snap.gripper is not GripperState.OPEN
+        self.ee_label.visible = ee is not None and snap.gripper not in (
+            GripperState.OPEN,
+            GripperState.ABSENT,
+        )
         if ee is not None:
             self.ee_marker.position = _m(ee)
             self.ee_marker.color = COLOUR_GRIPPER[snap.gripper]

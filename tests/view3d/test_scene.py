@@ -264,3 +264,29 @@ def test_the_workspace_plane_buttons_gaze_and_learned_path_are_drawn(scene: Scen
     assert not scene.learned.visible and not scene.gaze_2d.visible
     scene.update(SceneSnapshot())
     assert scene.workspace_item_handles == {}
+
+
+def test_the_reaching_rig_is_drawn_from_a_live_session(scene: Scene3D) -> None:
+    from backend.control.buttons import ButtonLayout
+    from backend.runtime.reaching import ReachingSession
+    from backend.study.reaching_task import Subroutine, schedule
+    from backend.view3d.live import reaching_snapshot
+    from sim.reaching_world import ReachingWorld, default_panel
+
+    world = ReachingWorld(seed=2, source="builtin")
+    panel = default_panel()
+    order = schedule(len(panel.targets), cycles=1, blocks=1, random_between=1)
+    session = ReachingSession(world, panel, order, Subroutine.WITH_SUPPORT, ButtonLayout.paper_default(world.board.size_px))
+    for _ in range(300):  # 3 s: the first target is lit and fixated
+        session.step()
+    snap = reaching_snapshot(session)
+    assert snap.workspace is not None and not snap.show_table
+    names = {i.name for i in snap.workspace.items}
+    assert {"L", "S", "RP", "T1"} <= names
+    assert [i.name for i in snap.workspace.items if i.lit] == [session.run.lit.name]  # type: ignore[union-attr]
+    # The Panda's geoms sit beside the participant, in the world frame (base at x = -48 cm).
+    xs = [g.pos_cm.x for g in snap.arm_geoms]
+    assert len(snap.arm_geoms) >= 8 and min(xs) > -70 and max(xs) < 10
+    scene.update(snap)
+    assert scene.workspace_item_handles.keys() >= {"L", "T1"}
+    assert len(scene.arm_handles) == len(snap.arm_geoms)
