@@ -10,6 +10,7 @@ BENCHMARKS = (
     "benchmarks.bench_live_latency",
     "benchmarks.bench_events",
     "benchmarks.bench_reaching",
+    "benchmarks.bench_subroutines",
 )
 
 
