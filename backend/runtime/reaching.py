@@ -50,7 +50,7 @@ from backend.study.reaching_task import (
     schedule,
 )
 from backend.study.store import Store
-from backend.types import ArmCommand, Vec3
+from backend.types import ArmCommand, DeviceStatus, Vec3
 from sim.reaching_world import BOARD, HOVER_M, ReachingWorld, SimReacher, default_panel
 
 log = logging.getLogger(__name__)
@@ -379,6 +379,12 @@ class ReachingService:
     def state(self) -> ReachingState | None:
         runner = self._runner
         return None if runner is None else runner.session.state()
+
+    def device_statuses(self) -> list[DeviceStatus]:
+        session = self.session
+        if session is None:
+            return []
+        return [session.world.arm.status(), session.world.tracker.status()]
 
     @property
     def session(self) -> ReachingSession | None:

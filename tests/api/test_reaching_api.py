@@ -94,6 +94,8 @@ def test_a_run_reaches_every_target_and_is_stored(client: TestClient) -> None:
         assert time.monotonic() < deadline, "the run did not finish"
         time.sleep(0.2)
     assert s["error"] is None and s["saved_run_id"] is not None
+    kinds = " ".join(d["kind"] for d in client.get("/api/v1/devices").json())
+    assert "Panda" in kinds and "EyeX" in kinds
     assert s["done"] == s["total"] == 4
     assert "target" in heard
     runs = client.get(f"/api/v1/reaching/results?participant_id={pid}").json()
