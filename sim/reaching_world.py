@@ -20,11 +20,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from backend.clock import SimClock
 from backend.control.buttons import ButtonAction, ButtonLayout
 from backend.control.workspace import WorkspacePlane
 from backend.study.reaching_task import GuidedReachingRun, Subroutine, TargetPanel
-from backend.types import Vec3, WorkVolume
+from backend.types import ArmCommand, Vec3, WorkVolume
 from sim.mj_view import ViewGeom, ViewGeoms
 from sim.panda_model import DEFAULT_LOAD_KG, PandaSource
 from sim.panda_sim import PandaArm
@@ -94,6 +96,32 @@ class ReachingWorld:
     def advance_to(self, t_s: float) -> None:
         self.arm.advance_to(t_s)  # steps the 1 kHz loop and the shared clock
         self.tracker.advance_to(t_s)
+
+    def touch_corners(self, noise_mm: float = 2.0, seed: int = 0, hold_s: float = 1.0) -> np.ndarray:
+        """Touch the board's four corners with the cuff, as a clinician measuring the plane
+        would (on the real arm: hand-guided; here: commanded there), and read the cuff at
+        each. ``noise_mm``: how far off a corner a person places the cuff (sd per axis).
+        Returns (4, 3) base-frame points [m] in the plane fit's corner order."""
+        rng = np.random.default_rng(seed)
+        arm = self.arm
+        w, h = self.board.size_px
+        out = []
+        for x, y in ((0, 0), (w, 0), (w, h), (0, h)):
+            true = self.plane.to_base_cm(x, y)
+            dx, dy, dz = (float(v) for v in rng.normal(0.0, noise_mm / 10.0, 3))
+            goal = Vec3(true.x + dx, true.y + dy, true.z + dz)
+            arm.send(ArmCommand(self.clock.now(), goal, None, 10.0))
+            t_end = self.clock.now() + 15.0
+            while self.clock.now() < t_end:
+                self.advance_to(self.clock.now() + 0.05)
+                if not arm.state().moving and arm.state().ee_xyz_cm.distance_to(goal) < 0.5:
+                    break
+            self.advance_to(self.clock.now() + hold_s)
+            p = arm.state().ee_xyz_cm
+            out.append([p.x / 100.0, p.y / 100.0, p.z / 100.0])
+        arm.send(ArmCommand(self.clock.now(), arm.home_xyz_cm(), None, 10.0))
+        self.advance_to(self.clock.now() + 4.0)
+        return np.array(out)
 
     def cuff_on_board(self) -> tuple[float, float, float]:
         """The cuff (wrist) as (x_px, y_px, distance in front of the board [m])."""

@@ -46,6 +46,16 @@ class WorkspaceOut(BaseModel):
     layout: dict[str, Any]
     targets: list[TargetOut]
     stored: bool
+    plane_measured: bool  # T_WS^B from touched corners (else the rig's nominal placement)
+    plane_rms_mm: float | None = None
+    plane_measured_at: dt.datetime | None = None
+
+
+class PlaneFitOut(BaseModel):
+    rms_mm: float
+    max_mm: float
+    errors_mm: list[float]
+    size_cm: tuple[float, float]
 
 
 class RunStartIn(BaseModel):
@@ -185,7 +195,11 @@ def workspace(store: StoreDep, reaching: ReachingDep, study_id: int | None = Que
 def _workspace(sid: int, store: StoreDep, reaching: ReachingDep) -> WorkspaceOut:
     from sim.reaching_world import BOARD
 
+    measured = store.workspace_plane(sid)
     return WorkspaceOut(
+        plane_measured=measured is not None,
+        plane_rms_mm=None if measured is None else measured[1] * 1000.0,
+        plane_measured_at=None if measured is None else measured[2],
         study_id=sid,
         plane_size_px=BOARD.size_px,
         plane_size_cm=BOARD.size_cm,
@@ -205,6 +219,18 @@ def save_layout(
     sid = _study_id(store, study_id)
     reaching.save_layout(sid, layout)
     return _workspace(sid, store, reaching)
+
+
+@router.post("/reaching/plane/measure", response_model=PlaneFitOut)
+def measure_plane(store: StoreDep, reaching: ReachingDep, study_id: int | None = Query(None)) -> PlaneFitOut:
+    """Touch the workspace's four corners with the arm and store the fitted T_WS^B for the study."""
+    fit = reaching.measure_plane(_study_id(store, study_id))
+    return PlaneFitOut(
+        rms_mm=fit.residual_rms_m * 1000.0,
+        max_mm=fit.residual_max_m * 1000.0,
+        errors_mm=[e * 1000.0 for e in fit.errors_m],
+        size_cm=(fit.plane.size_m[0] * 100.0, fit.plane.size_m[1] * 100.0),
+    )
 
 
 @router.post("/reaching/runs", response_model=ReachingStateOut, status_code=201)

@@ -32,6 +32,7 @@ from backend.config import ReachingSettings
 from backend.control.buttons import ButtonLayout
 from backend.control.intents import MoveTo, Stop
 from backend.control.safety import Approved, SafetySupervisor
+from backend.control.workspace import CornerFit, WorkspacePlane, fit_plane_from_corners
 from backend.control.workspace_mode import (
     Phase,
     Selection,
@@ -92,7 +93,9 @@ class ReachingSession:
         *,
         pattern: tuple[int, ...] = (),
         timeout_s: float = 30.0,
+        plane: WorkspacePlane | None = None,
     ) -> None:
+        """``plane``: T_WS^B as measured (touched corners); default: the rig's nominal one."""
         self.world = world
         self.subroutine = subroutine
         self.layout = layout
@@ -108,7 +111,8 @@ class ReachingSession:
         )
         rest = world.plane.to_base_cm(world.board.size_px[0], world.board.size_px[1] * 0.5, HOVER_M)
         self.rest_cm = arm.reach_volume.clamp(rest)
-        self.mode = WorkspaceMode(world.plane, layout, self.rest_cm, config)
+        self.plane = plane or world.plane
+        self.mode = WorkspaceMode(self.plane, layout, self.rest_cm, config)
         self.reacher = SimReacher(world, self.run, layout, pattern)
         self.selections: deque[Selection] = deque(maxlen=200)
         self._last_refusal: str | None = None
@@ -311,6 +315,27 @@ class ReachingService:
             )
         self.store.set_button_layout(study_id, layout.to_dict())
         return layout
+
+    # -- the workspace plane --------------------------------------------------------------------
+    def plane(self, study_id: int) -> WorkspacePlane | None:
+        """The study's measured plane, or None (the rig's nominal plane is used)."""
+        stored = self.store.workspace_plane(study_id)
+        return None if stored is None else WorkspacePlane.from_dict(stored[0])
+
+    def measure_plane(self, study_id: int, *, noise_mm: float = 2.0) -> CornerFit:
+        """Touch the board's corners with the arm, fit T_WS^B (Kabsch) and store it for the
+        study. Refused while a run is in progress (the arm is in use)."""
+        self.store.get_study(study_id)
+        with self._lock:
+            if self._runner is not None and self._runner.alive:
+                raise ConflictError("a reaching run is in progress: stop it before measuring the plane")
+            world = ReachingWorld(seed=self.settings.participant_seed)
+            corners = world.touch_corners(noise_mm=noise_mm, seed=study_id)
+            fit = fit_plane_from_corners(corners, world.board.size_px)
+            self.store.set_workspace_plane(
+                study_id, fit.plane.to_dict(), fit.residual_rms_m, fit.residual_max_m
+            )
+            return fit
 
     # -- runs ---------------------------------------------------------------------------------
     def start(self, study_id: int, participant_id: int, subroutine: int) -> ReachingState:

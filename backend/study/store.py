@@ -58,6 +58,17 @@ class _StudyRow(_Base):
     button_layout_json: Mapped[str | None] = mapped_column(Text, default=None)
 
 
+class _WorkspacePlaneRow(_Base):
+    """The workspace plane (T_WS^B) measured for a study by touching its corners."""
+
+    __tablename__ = "workspace_planes"
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), primary_key=True)
+    measured_at: Mapped[dt.datetime]
+    plane_json: Mapped[str] = mapped_column(Text)
+    residual_rms_m: Mapped[float]
+    residual_max_m: Mapped[float]
+
+
 class _ReachingRunRow(_Base):
     __tablename__ = "reaching_runs"
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -281,6 +292,31 @@ class Store:
         with self._session() as s:
             text = self._study_row(s, study_id).button_layout_json
             return None if text is None else dict(json.loads(text))
+
+    def set_workspace_plane(
+        self, study_id: int, plane: dict[str, Any], residual_rms_m: float, residual_max_m: float
+    ) -> None:
+        """Replace the study's measured plane (``WorkspacePlane.to_dict()``)."""
+        text = json.dumps(plane, allow_nan=False)
+        with self._session.begin() as s:
+            self._study_row(s, study_id)
+            row = s.get(_WorkspacePlaneRow, study_id)
+            if row is None:
+                row = _WorkspacePlaneRow(study_id=study_id)
+                s.add(row)
+            row.plane_json = text
+            row.measured_at = _now()
+            row.residual_rms_m = residual_rms_m
+            row.residual_max_m = residual_max_m
+
+    def workspace_plane(self, study_id: int) -> tuple[dict[str, Any], float, dt.datetime] | None:
+        """The measured plane, its RMS corner residual [m] and when it was measured; None if never."""
+        with self._session() as s:
+            self._study_row(s, study_id)
+            row = s.get(_WorkspacePlaneRow, study_id)
+            if row is None:
+                return None
+            return dict(json.loads(row.plane_json)), row.residual_rms_m, row.measured_at
 
     @staticmethod
     def _study_row(s: Session, study_id: int) -> _StudyRow:

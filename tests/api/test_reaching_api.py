@@ -114,3 +114,25 @@ def test_stop_and_emergency_stop(client: TestClient) -> None:
     time.sleep(0.3)
     assert not client.get("/api/v1/reaching/state").json()["running"]
     assert client.get("/api/v1/reaching/results").json() == []  # an abandoned run is not stored
+
+
+def test_the_plane_is_measured_by_touching_its_corners_and_used_by_the_next_run(client: TestClient) -> None:
+    from backend.control.workspace import WorkspacePlane
+    from sim.reaching_world import HOVER_M, plane_in_base
+
+    study = client.post("/api/v1/studies", json={"name": "measured"}).json()
+    assert not client.get(f"/api/v1/reaching/workspace?study_id={study['id']}").json()["plane_measured"]
+    fit = client.post(f"/api/v1/reaching/plane/measure?study_id={study['id']}")
+    assert fit.status_code == 200, fit.text
+    f = fit.json()
+    assert f["rms_mm"] < 6.0 and len(f["errors_mm"]) == 4
+    assert abs(f["size_cm"][0] - 32.0) < 1.0 and abs(f["size_cm"][1] - 24.0) < 1.0
+    ws = client.get(f"/api/v1/reaching/workspace?study_id={study['id']}").json()
+    assert ws["plane_measured"] and ws["plane_rms_mm"] == pytest.approx(f["rms_mm"])
+    # The measured plane maps the board's centre to within a centimetre of the true one.
+    store = client.app.state.store  # type: ignore[attr-defined]
+    measured = WorkspacePlane.from_dict(store.workspace_plane(study["id"])[0])
+    true = plane_in_base()
+    err = measured.to_base(512, 384, HOVER_M) - true.to_base(512, 384, HOVER_M)
+    assert float((err**2).sum() ** 0.5) < 0.01
+    assert client.app.state.reaching.plane(study["id"]) is not None  # type: ignore[attr-defined]

@@ -84,3 +84,14 @@ def test_studies_keep_their_button_layout_and_reaching_runs(store: Store, tmp_pa
     assert again.list_reaching_runs(study.id, participant_id=p.id)[0].total_s == 250.0
     assert again.button_layout(study.id) == layout
     again.close()
+
+
+def test_a_study_keeps_its_measured_workspace_plane(store: Store) -> None:
+    study = store.create_study("plane")
+    assert store.workspace_plane(study.id) is None
+    store.set_workspace_plane(study.id, {"size_px": [10, 10]}, 0.002, 0.004)
+    store.set_workspace_plane(study.id, {"size_px": [20, 20]}, 0.001, 0.003)  # replaced, not added
+    plane, rms, _ = store.workspace_plane(study.id)  # type: ignore[misc]
+    assert plane == {"size_px": [20, 20]} and rms == 0.001
+    with pytest.raises(NotFoundError):
+        store.set_workspace_plane(999, {}, 0.0, 0.0)
