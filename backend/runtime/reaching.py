@@ -417,6 +417,11 @@ class ReachingService:
         runner = self._runner
         return None if runner is None else runner.session
 
+    @property
+    def running(self) -> bool:
+        runner = self._runner
+        return runner is not None and runner.alive
+
     def status(self) -> dict[str, Any]:
         runner = self._runner
         return {

@@ -42,14 +42,17 @@ class LiveView:
         self._path_cm: npt.NDArray[np.float64] | None = None
 
     def snapshot(self) -> SceneSnapshot:
-        session = self.reaching.session if self.reaching is not None else None
-        if session is not None:
-            return reaching_snapshot(session)
         system = self.system
-        arm_state = system.arm.state()
         control = system.control_state()
         cursor = control.cursor
         run = system.calibration_run
+        reaching = self.reaching
+        if reaching is not None and reaching.session is not None:
+            # The reaching rig while it runs, and afterwards until the 3-D cursor's rig is in use.
+            cursor_rig_busy = cursor is not None or (run is not None and run.active)
+            if reaching.running or not cursor_rig_busy:
+                return reaching_snapshot(reaching.session)
+        arm_state = system.arm.state()
         progress = system.calibration_progress()
         geoms: tuple[ArmGeom, ...] = ()
         objects: tuple[SceneObject, ...] = ()
