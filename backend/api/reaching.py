@@ -206,7 +206,7 @@ def _workspace(sid: int, store: StoreDep, reaching: ReachingDep) -> WorkspaceOut
         layout=reaching.layout(sid).to_dict(),
         targets=[
             TargetOut(name=t.name, x_px=t.x_px, y_px=t.y_px, radius_px=t.radius_px)
-            for t in reaching.panel.targets
+            for t in reaching.target_panel(sid).targets
         ],
         stored=store.button_layout(sid) is not None,
     )
@@ -218,6 +218,16 @@ def save_layout(
 ) -> WorkspaceOut:
     sid = _study_id(store, study_id)
     reaching.save_layout(sid, layout)
+    return _workspace(sid, store, reaching)
+
+
+@router.put("/reaching/targets", response_model=WorkspaceOut)
+def save_targets(
+    panel: dict[str, Any], store: StoreDep, reaching: ReachingDep, study_id: int | None = Query(None)
+) -> WorkspaceOut:
+    """The lit targets of the guided reaching experiment: {plane_size_px, targets: [{name, x_px, y_px, radius_px}]}."""
+    sid = _study_id(store, study_id)
+    reaching.save_target_panel(sid, panel)
     return _workspace(sid, store, reaching)
 
 

@@ -282,6 +282,20 @@ class ReachingRunner:
             s.emergency_stop()
 
 
+def _check_apart(layout: ButtonLayout, panel: TargetPanel) -> None:
+    """No lit target may overlap a gaze button: looking at the target would press it."""
+    for b in layout.buttons:
+        for t in panel.targets:
+            if (
+                b.x_px - t.radius_px < t.x_px < b.x_px + b.width_px + t.radius_px
+                and b.y_px - t.radius_px < t.y_px < b.y_px + b.height_px + t.radius_px
+            ):
+                raise InputDataError(
+                    f"target {t.name!r} overlaps the gaze button {b.name!r}: looking at the target would press "
+                    "the button; move one of them"
+                )
+
+
 class ReachingService:
     """The console's guided-reaching experiment: layouts per study, one run at a time on the
     simulated rig, results stored per study and participant when a run finishes."""
@@ -293,7 +307,6 @@ class ReachingService:
         self.settings = settings or ReachingSettings()
         self.time_scale = time_scale
         self.panel = default_panel()
-        self.pattern = PATTERN
         self._lock = threading.Lock()
         self._runner: ReachingRunner | None = None
         self._context: tuple[int, int, int] | None = None  # study, participant, subroutine
@@ -313,8 +326,28 @@ class ReachingService:
             raise InputDataError(
                 f"the layout is for a {tuple(layout.plane_size_px)} px plane; this workspace is {BOARD.size_px} px"
             )
+        _check_apart(layout, self.target_panel(study_id))
         self.store.set_button_layout(study_id, layout.to_dict())
         return layout
+
+    # -- the target panel -----------------------------------------------------------------------
+    def target_panel(self, study_id: int) -> TargetPanel:
+        stored = self.store.target_panel(study_id)
+        return self.panel if stored is None else TargetPanel.from_dict(stored)
+
+    def save_target_panel(self, study_id: int, data: dict[str, Any]) -> TargetPanel:
+        panel = TargetPanel.from_dict(data)  # validated: inside the plane, no overlaps, unique names
+        if tuple(panel.plane_size_px) != tuple(BOARD.size_px):
+            raise InputDataError(
+                f"the targets are for a {tuple(panel.plane_size_px)} px plane; this workspace is {BOARD.size_px} px"
+            )
+        if len(panel.targets) < 3:
+            raise InputDataError(
+                "the experiment needs at least three targets (a pattern and targets between)"
+            )
+        _check_apart(self.layout(study_id), panel)
+        self.store.set_target_panel(study_id, panel.to_dict())
+        return panel
 
     # -- the workspace plane --------------------------------------------------------------------
     def plane(self, study_id: int) -> WorkspacePlane | None:
@@ -350,9 +383,11 @@ class ReachingService:
                 raise ConflictError("a reaching run is in progress: stop it or let it finish first")
             cfg = self.settings
             world = ReachingWorld(seed=cfg.participant_seed)
+            panel = self.target_panel(study_id)
+            pattern = panel.pattern()
             order = schedule(
-                len(self.panel.targets),
-                pattern=self.pattern,
+                len(panel.targets),
+                pattern=pattern,
                 cycles=cfg.cycles,
                 blocks=cfg.blocks,
                 random_between=cfg.random_between,
@@ -360,11 +395,11 @@ class ReachingService:
             )
             session = ReachingSession(
                 world,
-                self.panel,
+                panel,
                 order,
                 sub,
                 self.layout(study_id),
-                pattern=self.pattern,
+                pattern=pattern,
                 timeout_s=cfg.timeout_s,
             )
             self._context = (study_id, participant_id, int(sub))

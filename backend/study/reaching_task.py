@@ -90,6 +90,41 @@ class TargetPanel:
                 targets.append(Target(f"T{r * cols + c + 1}", x, y, radius_px))
         return TargetPanel(tuple(targets), plane_size_px)
 
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "plane_size_px": list(self.plane_size_px),
+            "targets": [
+                {"name": t.name, "x_px": t.x_px, "y_px": t.y_px, "radius_px": t.radius_px}
+                for t in self.targets
+            ],
+        }
+
+    @staticmethod
+    def from_dict(data: dict[str, object]) -> TargetPanel:
+        try:
+            size = data["plane_size_px"]
+            items = data["targets"]
+            if not isinstance(size, list | tuple) or len(size) != 2 or not isinstance(items, list):
+                raise TypeError("plane_size_px must be [width, height] and targets a list")
+            targets = []
+            for t in items:
+                name, x, y, r = t["name"], float(t["x_px"]), float(t["y_px"]), float(t["radius_px"])
+                if not isinstance(name, str) or not name.strip():
+                    raise TypeError("every target needs a name")
+                if not all(math.isfinite(v) for v in (x, y, r)):
+                    raise TypeError(f"target {name!r}: positions and radius must be finite numbers")
+                targets.append(Target(name.strip(), x, y, r))
+            return TargetPanel(tuple(targets), (int(size[0]), int(size[1])))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputDataError(
+                f"a target panel is {{plane_size_px: [w, h], targets: [{{name, x_px, y_px, radius_px}}]}}: {exc}"
+            ) from None
+
+    def pattern(self) -> tuple[int, ...]:
+        """The default recurring pattern on this panel: every other target, up to three."""
+        n = len(self.targets)
+        return (0, 2, 4) if n >= 5 else tuple(range(min(n, 3)))
+
     def index(self, name: str) -> int:
         for i, t in enumerate(self.targets):
             if t.name == name:

@@ -56,6 +56,8 @@ class _StudyRow(_Base):
     # The workspace mode's gaze-button layout (JSON of backend.control.buttons' layout),
     # saved per study; None until one is saved (the paper's default applies).
     button_layout_json: Mapped[str | None] = mapped_column(Text, default=None)
+    # The lit push-button targets of the guided reaching experiment; None: the default panel.
+    target_panel_json: Mapped[str | None] = mapped_column(Text, default=None)
 
 
 class _WorkspacePlaneRow(_Base):
@@ -317,6 +319,17 @@ class Store:
             if row is None:
                 return None
             return dict(json.loads(row.plane_json)), row.residual_rms_m, row.measured_at
+
+    def set_target_panel(self, study_id: int, panel: dict[str, Any]) -> None:
+        """Replace the study's target panel (validated by the caller)."""
+        text = json.dumps(panel, allow_nan=False)
+        with self._session.begin() as s:
+            self._study_row(s, study_id).target_panel_json = text
+
+    def target_panel(self, study_id: int) -> dict[str, Any] | None:
+        with self._session() as s:
+            text = self._study_row(s, study_id).target_panel_json
+            return None if text is None else dict(json.loads(text))
 
     @staticmethod
     def _study_row(s: Session, study_id: int) -> _StudyRow:

@@ -136,3 +136,34 @@ def test_the_plane_is_measured_by_touching_its_corners_and_used_by_the_next_run(
     err = measured.to_base(512, 384, HOVER_M) - true.to_base(512, 384, HOVER_M)
     assert float((err**2).sum() ** 0.5) < 0.01
     assert client.app.state.reaching.plane(study["id"]) is not None  # type: ignore[attr-defined]
+
+
+def test_the_target_panel_is_configurable_per_study(client: TestClient) -> None:
+    study = client.post("/api/v1/studies", json={"name": "targets"}).json()
+    url = f"/api/v1/reaching/targets?study_id={study['id']}"
+    panel = {
+        "plane_size_px": [1024, 768],
+        "targets": [
+            {"name": "A", "x_px": 200, "y_px": 200, "radius_px": 50},
+            {"name": "B", "x_px": 500, "y_px": 250, "radius_px": 50},
+            {"name": "C", "x_px": 800, "y_px": 200, "radius_px": 50},
+        ],
+    }
+    r = client.put(url, json=panel)
+    assert r.status_code == 200, r.text
+    assert [t["name"] for t in r.json()["targets"]] == ["A", "B", "C"]
+    # Refused, and the stored panel kept: on the L button, overlapping, too few, malformed.
+    on_button = {
+        **panel,
+        "targets": [*panel["targets"][:2], {"name": "C", "x_px": 170, "y_px": 700, "radius_px": 40}],
+    }
+    assert "gaze button" in client.put(url, json=on_button).json()["detail"]
+    overlap = {
+        **panel,
+        "targets": [*panel["targets"][:2], {"name": "C", "x_px": 520, "y_px": 250, "radius_px": 50}],
+    }
+    assert "overlap" in client.put(url, json=overlap).json()["detail"]
+    assert "three" in client.put(url, json={**panel, "targets": panel["targets"][:2]}).json()["detail"]
+    assert client.put(url, json={"targets": "x"}).status_code == 422
+    ws = client.get(f"/api/v1/reaching/workspace?study_id={study['id']}").json()
+    assert [t["name"] for t in ws["targets"]] == ["A", "B", "C"]
