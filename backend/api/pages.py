@@ -20,6 +20,7 @@ _PAGES = {
     "/calibration": ("calibration.html", "calibration"),
     "/calibration/participant": ("participant_calibration.html", "participant_calibration"),
     "/control": ("control.html", "control"),
+    "/reaching": ("reaching.html", "reaching"),
 }
 
 
