@@ -67,10 +67,10 @@ function overlaps(a, b) {
   return a.x_px < b.x_px + b.width_px && b.x_px < a.x_px + a.width_px && a.y_px < b.y_px + b.height_px && b.y_px < a.y_px + a.height_px;
 }
 
+// The server's rule (no lit target near a gaze button): the target's centre inside the button
+// grown by the target's radius on every side.
 function rectTouchesCircle(r, c) {
-  const nx = clamp(c.x_px, r.x_px, r.x_px + r.width_px);
-  const ny = clamp(c.y_px, r.y_px, r.y_px + r.height_px);
-  return Math.hypot(c.x_px - nx, c.y_px - ny) < c.radius_px;
+  return r.x_px - c.radius_px < c.x_px && c.x_px < r.x_px + r.width_px + c.radius_px && r.y_px - c.radius_px < c.y_px && c.y_px < r.y_px + r.height_px + c.radius_px;
 }
 
 // ---- elements ----
