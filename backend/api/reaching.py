@@ -83,6 +83,10 @@ class SelectionOut(BaseModel):
 
 class ReachingStateOut(BaseModel):
     running: bool
+    run_number: int = 0  # counts the runs started since the server started
+    study_id: int | None = None
+    participant_id: int | None = None
+    ended_by: str | None = None  # "stopped" or "emergency stop" for a run that did not finish
     error: str | None = None
     saved_run_id: int | None = None
     save_error: str | None = None
@@ -135,6 +139,11 @@ def _state_out(service: Any, state: ReachingState | None, selections: list[Any])
         error=status["error"],
         saved_run_id=status["saved_run_id"],
         save_error=status["save_error"],
+        run_number=status["run_number"],
+        study_id=status["study_id"],
+        participant_id=status["participant_id"],
+        ended_by=status["ended_by"],
+        estopped=status["estopped"],
         selections=[
             SelectionOut(t_s=s.t_s, kind=s.kind, name=s.name, accepted=s.accepted, detail=s.detail)
             for s in selections
@@ -154,7 +163,7 @@ def _state_out(service: Any, state: ReachingState | None, selections: list[Any])
             "gaze_px": state.gaze_px,
             "hand_px": state.hand_px,
             "learned": state.learned,
-            "estopped": state.estopped,
+            "estopped": state.estopped or status["estopped"],
             "last_refusal": state.last_refusal,
             "reaches": [
                 ReachOut(
@@ -251,9 +260,10 @@ def start_run(body: RunStartIn, store: StoreDep, reaching: ReachingDep) -> Reach
 
 
 @router.get("/reaching/state", response_model=ReachingStateOut)
-def run_state(reaching: ReachingDep) -> ReachingStateOut:
-    """The run in progress; ``selections`` are those since the last call (for the beep)."""
-    return _state_out(reaching, reaching.state(), reaching.take_selections())
+def run_state(reaching: ReachingDep, since_s: float | None = Query(None)) -> ReachingStateOut:
+    """The run in progress or the last one; ``selections`` are those after ``since_s`` (the
+    run's clock: pass the last ``t_s`` you saw), all of them without it."""
+    return _state_out(reaching, reaching.state(), reaching.selections_since(since_s))
 
 
 @router.post("/reaching/stop", response_model=ReachingStateOut)

@@ -114,7 +114,7 @@ class ReachingSession:
         self.plane = plane or world.plane
         self.mode = WorkspaceMode(self.plane, layout, self.rest_cm, config)
         self.reacher = SimReacher(world, self.run, layout, pattern)
-        self.selections: deque[Selection] = deque(maxlen=200)
+        self.selections: deque[Selection] = deque(maxlen=2000)
         self._last_refusal: str | None = None
         self._watchdog_tripped = False
         self._lock = threading.RLock()
@@ -274,7 +274,7 @@ class ReachingRunner:
                 while s.world.clock.now() < target and not s.finished and not self._stop.is_set():
                     s.step()
                 time.sleep(CONTROL_DT_S / 2)
-            if s.finished and self._on_done is not None:
+            if s.finished and not self._stop.is_set() and self._on_done is not None:
                 self._on_done(s.run.result())
         except Exception as exc:  # the arm must not be left moving on a failure
             log.exception("reaching run failed")
@@ -312,6 +312,9 @@ class ReachingService:
         self._context: tuple[int, int, int] | None = None  # study, participant, subroutine
         self._last_saved: int | None = None
         self._saved_error: str | None = None
+        self._ended_by: str | None = None
+        self._run_number = 0  # which run the state is about (selection cursors restart with it)
+        self._estop_latched = False  # survives the run it stopped: no new run until reset
 
     # -- layouts ----------------------------------------------------------------------------
     def layout(self, study_id: int) -> ButtonLayout:
@@ -381,6 +384,10 @@ class ReachingService:
         with self._lock:
             if self._runner is not None and self._runner.alive:
                 raise ConflictError("a reaching run is in progress: stop it or let it finish first")
+            if self._estop_latched:
+                raise ConflictError(
+                    "the emergency stop is active: reset it when it is safe, then start the run"
+                )
             cfg = self.settings
             world = ReachingWorld(seed=cfg.participant_seed)
             panel = self.target_panel(study_id)
@@ -405,6 +412,8 @@ class ReachingService:
             self._context = (study_id, participant_id, int(sub))
             self._saved_error = None
             self._last_saved = None
+            self._ended_by = None
+            self._run_number += 1
             self._runner = ReachingRunner(session, self.time_scale, on_done=self._save)
             self._runner.start()
             return session.state()
@@ -422,19 +431,28 @@ class ReachingService:
         """Abandon the run (nothing is stored); the arm holds."""
         with self._lock:
             runner = self._runner
+        if runner is not None and runner.alive:
+            self._ended_by = "stopped"
         if runner is not None:
             runner.session.world.arm.stop()
             runner.stop()
 
     def emergency_stop(self) -> None:
+        """Halt the arm at once (latched) and abandon the run: a run that was stopped for
+        safety is not a result (nothing is stored; ``ended_by`` says why it ended)."""
+        self._estop_latched = True
         runner = self._runner
         if runner is not None:
             runner.session.emergency_stop()
+            if runner.alive:
+                self._ended_by = "emergency stop"
+                runner.stop()
 
     def reset_emergency_stop(self) -> None:
         runner = self._runner
         if runner is not None:
             runner.session.reset_emergency_stop()
+        self._estop_latched = False
 
     def state(self) -> ReachingState | None:
         runner = self._runner
@@ -464,16 +482,20 @@ class ReachingService:
             "error": None if runner is None else runner.error,
             "saved_run_id": self._last_saved,
             "save_error": self._saved_error,
-            "context": self._context,
+            "run_number": self._run_number,
+            "estopped": self._estop_latched,
+            "study_id": None if self._context is None else self._context[0],
+            "participant_id": None if self._context is None else self._context[1],
+            "ended_by": self._ended_by if runner is not None and not runner.alive else None,
         }
 
-    def take_selections(self) -> list[Selection]:
+    def selections_since(self, t_s: float | None) -> list[Selection]:
+        """The run's selections after ``t_s`` (simulated s; None: all of them), for the beep;
+        each client keeps its own cursor, so two open consoles both hear every selection."""
         runner = self._runner
         if runner is None:
             return []
-        out = list(runner.session.selections)
-        runner.session.selections.clear()
-        return out
+        return [s for s in tuple(runner.session.selections) if t_s is None or s.t_s > t_s]
 
     def close(self) -> None:
         self.stop()

@@ -671,8 +671,7 @@ function participantCode(id) {
 
 function bannerFor(s) {
   if (!s) return ["state-idle", "Live state unavailable."];
-  if (s.estopped && s.running) return ["state-estop", "EMERGENCY STOP active — the arm is stopped. The run's clock keeps going: press Stop run to abandon it (nothing is saved), then “Reset emergency stop” when it is safe."];
-  if (s.estopped) return ["state-estop", "EMERGENCY STOP active — the arm is stopped. Press “Reset emergency stop” when it is safe to continue."];
+  if (s.estopped) return ["state-estop", "EMERGENCY STOP active — the arm is stopped and the run was abandoned (nothing is saved). Press “Reset emergency stop” when it is safe, then start the run again."];
   if (s.running) {
     if (s.subroutine === 1) return ["state-mode-idle", "Subroutine 1 — the participant reaches with their own hand; the robot stays at rest."];
     const stopName = (runLayout || layout)?.buttons.find((b) => b.action === "stop")?.name || "S";
@@ -965,9 +964,24 @@ try {
 }
 await loadResults();
 updateAudioHint();
+// Each console keeps its own place in the run's selections, so two open consoles both beep.
+let cursor = { run: null, t: null };
 poll(async () => {
   try {
-    await onState(await api("/reaching/state"));
+    const q = cursor.t === null ? "" : `?since_s=${cursor.t}`;
+    let s = await api(`/reaching/state${q}`);
+    if (s.run_number !== cursor.run) {
+      if (cursor.run === null) {
+        s.selections = []; // the first poll after loading: no beeps for what happened before
+      } else if (q) {
+        s = await api("/reaching/state"); // a new run: its clock restarted, take all of its selections
+      }
+      cursor = { run: s.run_number, t: null };
+    }
+    const last = (s.selections || []).at(-1);
+    if (last) cursor.t = last.t_s;
+    else if (cursor.t === null && typeof s.t_s === "number") cursor.t = s.t_s;
+    await onState(s);
   } catch (err) {
     banner.className = "state-banner reach-banner state-idle";
     banner.textContent = `Live state unavailable: ${err.message}`;

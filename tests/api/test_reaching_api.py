@@ -105,15 +105,43 @@ def test_a_run_reaches_every_target_and_is_stored(client: TestClient) -> None:
 
 def test_stop_and_emergency_stop(client: TestClient) -> None:
     pid = client.post("/api/v1/participants", json={"code": "P02"}).json()["id"]
-    client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2})
+    # Pressed before any run: latched all the same, and the reset clears it.
+    assert client.post("/api/v1/reaching/estop").json()["estopped"]
+    assert (
+        client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).status_code == 409
+    )
+    assert not client.post("/api/v1/reaching/estop/reset").json()["estopped"]
+    run = client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).json()
+    assert run["participant_id"] == pid and run["study_id"] is not None
+    time.sleep(0.5)
     s = client.post("/api/v1/reaching/estop").json()
     assert s["estopped"]
+    time.sleep(0.3)
+    s = client.get("/api/v1/reaching/state").json()
+    # A run halted for safety is abandoned: not running, not stored, and it says why.
+    assert not s["running"] and s["ended_by"] == "emergency stop" and s["estopped"]
+    # No new run while the emergency stop is latched; after the reset, yes.
+    r = client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2})
+    assert r.status_code == 409 and "emergency stop" in r.json()["detail"]
     s = client.post("/api/v1/reaching/estop/reset").json()
     assert not s["estopped"]
+    assert (
+        client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).status_code == 201
+    )
+    assert client.get("/api/v1/reaching/state").json()["ended_by"] is None
+    time.sleep(1.0)
+    # Selections after a cursor: a second console sees the same ones as the first.
+    all_sel = client.get("/api/v1/reaching/state").json()["selections"]
+    again = client.get("/api/v1/reaching/state").json()["selections"]
+    assert again[: len(all_sel)] == all_sel
+    if all_sel:
+        later = client.get(f"/api/v1/reaching/state?since_s={all_sel[0]['t_s']}").json()["selections"]
+        assert all(x["t_s"] > all_sel[0]["t_s"] for x in later)
     client.post("/api/v1/reaching/stop")
     time.sleep(0.3)
-    assert not client.get("/api/v1/reaching/state").json()["running"]
-    assert client.get("/api/v1/reaching/results").json() == []  # an abandoned run is not stored
+    s = client.get("/api/v1/reaching/state").json()
+    assert not s["running"] and s["ended_by"] == "stopped"
+    assert client.get("/api/v1/reaching/results").json() == []  # abandoned runs are not stored
 
 
 def test_the_plane_is_measured_by_touching_its_corners_and_used_by_the_next_run(client: TestClient) -> None:
