@@ -192,8 +192,40 @@ async function loadWorkspace() {
   showNotice(layoutError, "", null, null);
   renderEditor();
   renderForm();
+  renderPlane();
   if (!lastState?.running) renderLive(lastState);
 }
+
+const planeStatus = $("#plane-status");
+const planeError = $("#plane-error");
+const measureBtn = $("#measure-plane");
+
+function renderPlane() {
+  if (!workspace) return;
+  planeStatus.textContent = workspace.plane_measured
+    ? `Measured ${fmtDate(workspace.plane_measured_at)}: the touched corners fit a ${workspace.plane_size_cm[0]} × ${workspace.plane_size_cm[1]} cm rectangle to ${fmt(workspace.plane_rms_mm, 1)} mm (RMS).`
+    : "Not measured for this study: the rig's nominal placement is used. Measure it before the first run.";
+}
+
+measureBtn.addEventListener("click", async () => {
+  measureBtn.disabled = true;
+  const label = measureBtn.textContent;
+  measureBtn.textContent = "Touching the corners…";
+  showNotice(planeError, "", null, null);
+  try {
+    const fit = await api(`/reaching/plane/measure?study_id=${studyId}`, { method: "POST" });
+    await loadWorkspace();
+    const worst = Math.max(...fit.errors_mm);
+    if (worst > 5) {
+      showNotice(planeError, "warn", `One corner is ${fmt(worst, 1)} mm off the fitted rectangle.`, "Touch the corners again, more carefully, and measure once more.");
+    }
+  } catch (err) {
+    showNotice(planeError, "error", "The plane could not be measured.", err.message);
+  } finally {
+    measureBtn.disabled = false;
+    measureBtn.textContent = label;
+  }
+});
 
 function planeBase(svg, lit) {
   const [w, h] = workspace.plane_size_px;

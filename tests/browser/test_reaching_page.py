@@ -118,6 +118,15 @@ def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, t
     page.get_by_role("button", name="Discard changes").click()
     page.wait_for_function("() => document.querySelector('#layout-status').textContent !== 'Unsaved changes'")
 
+    # Measure the plane by touching its corners: the status says how well they fit.
+    assert "Not measured" in page.locator("#plane-status").inner_text()
+    page.get_by_role("button", name="Measure the plane").click()
+    page.wait_for_function(
+        "() => document.querySelector('#plane-status').textContent.startsWith('Measured')", timeout=60_000
+    )
+    assert "mm (RMS)" in page.locator("#plane-status").inner_text()
+    assert _api(console, "/reaching/workspace")["plane_measured"]
+
     # A run of subroutine 2; the click also unlocks the page's sound.
     page.get_by_label("Participant", exact=True).select_option(label="R01")
     page.locator("#sub-2").check()
