@@ -60,10 +60,10 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def rtf(sim_s: float, with_view: bool) -> tuple[float, int, int]:
+def rtf(sim_s: float, with_view: bool) -> tuple[float, float, int]:
     """Real-time factor of a subroutine-2 run for ``sim_s`` of simulated time; with the view:
     a Viser server updated at 20 Hz (wall) and a websocket client receiving the stream.
-    Returns (RTF, view updates, bytes received)."""
+    Returns (RTF, view updates per wall second, bytes received)."""
     s = _session(1, Subroutine.WITH_SUPPORT)
     stop = threading.Event()
     stats = {"updates": 0, "bytes": 0}
@@ -102,6 +102,8 @@ def rtf(sim_s: float, with_view: bool) -> tuple[float, int, int]:
     sim0 = s.world.clock.now()
     while s.world.clock.now() - sim0 < sim_s and not s.finished:
         s.step()
+        if with_view:
+            time.sleep(0)  # let the view thread in between control steps (as the paced console loop does)
     wall = time.perf_counter() - t0
     sim = s.world.clock.now() - sim0
     stop.set()
@@ -109,7 +111,7 @@ def rtf(sim_s: float, with_view: bool) -> tuple[float, int, int]:
         t.join(2.0)
     if server is not None:
         server.stop()
-    return sim / wall, stats["updates"], stats["bytes"]
+    return sim / wall, stats["updates"] / wall, stats["bytes"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,6 +43,7 @@ FloatArray = npt.NDArray[np.float64]
 
 # Peak cuff speed of a planned path [m/s]: a slow, comfortable pace for a strapped-in forearm.
 MAX_SPEED_M_S = 0.25
+MODEL_UPDATE_EVERY = 5  # control steps between refreshes of M^-1, Lambda, D_c
 # The workspace-plane task's box [cm, Panda base frame]: 30 cm deep (x 30-60 cm in front of the
 # base), 50 cm wide (y -25..25 cm), from 5 cm above the table (the forearm's 4 cm radius + 1 cm)
 # to 35 cm. Every corner and the centre is reachable with the cuff level (tests/sim/test_panda.py).
@@ -89,7 +90,10 @@ class PandaSim:
         self.data = mujoco.MjData(self.model)
         self.cdata = mujoco.MjData(self.control.model)
         self.timestep_s = float(self.model.opt.timestep)
-        self.controller = CartesianImpedance(self.plant.torque_limits_nm, self.models.q_home, gains)
+        # Lambda, D_c and M^-1 at 200 Hz, the torque law at 1 kHz (see CartesianImpedance).
+        self.controller = CartesianImpedance(
+            self.plant.torque_limits_nm, self.models.q_home, gains, model_update_every=MODEL_UPDATE_EVERY
+        )
         self.steps = 0  # control steps since reset; time_s = steps * timestep_s (no drift)
         self.time_s = 0.0
         self._qa = _as_index(self.plant.qpos_adr)
@@ -117,6 +121,7 @@ class PandaSim:
     def reset(self) -> None:
         """Home posture at rest, holding the home cuff pose."""
         mujoco.mj_resetData(self.model, self.data)
+        self.controller.reset()
         self.steps = 0
         self.time_s = 0.0
         self.max_ratio = 0.0

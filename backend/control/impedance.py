@@ -237,7 +237,19 @@ class CartesianImpedance:
         torque_limits_nm: npt.ArrayLike,
         q_null: npt.ArrayLike,
         gains: ImpedanceGains | None = None,
+        *,
+        model_update_every: int = 1,
     ) -> None:
+        """``model_update_every``: refresh M^-1, Lambda and D_c every this many steps and reuse
+        them in between (the torque law itself, with the current J, errors and bias, runs every
+        step). They depend on the configuration only, which moves < 1.25 mm in 5 ms at the
+        0.25 m/s speed cap: 5 at 1 kHz halves the controller's cost for no measurable change
+        in tracking (tests/control/test_impedance.py). 1: exact every step."""
+        if model_update_every < 1:
+            raise ValueError("model_update_every must be >= 1")
+        self.model_update_every = model_update_every
+        self._model: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self._steps = 0
         self.gains = gains or ImpedanceGains()
         self.gains.validate()
         self.torque_limits_nm = np.asarray(torque_limits_nm, dtype=np.float64)
@@ -249,6 +261,11 @@ class CartesianImpedance:
         self.stiffness = self.gains.stiffness()
         self._k_diag = np.diag(self.stiffness).copy()
 
+    def reset(self) -> None:
+        """Forget the cached model quantities (a new start: they are recomputed next step)."""
+        self._model = None
+        self._steps = 0
+
     def torque(self, arm: ArmSnapshot, target: CartesianTarget) -> ImpedanceResult:
         """Joint torques for one control step (the law in the module docstring).
 
@@ -258,18 +275,23 @@ class CartesianImpedance:
         """
         g = self.gains
         jac = arm.jac
-        mass_inv = np.linalg.inv(arm.mass)
+        if self._model is None or self._steps % self.model_update_every == 0:
+            mass_inv = np.linalg.inv(arm.mass)
+            s, u = np.linalg.eigh(jac @ mass_inv @ jac.T)  # Lambda^-1 = U diag(s) U^T (lower triangle read)
+            thr = g.singular_threshold
+            lam_eigs = 1.0 / s if s[0] >= thr else _damped_inverse_eigs(s, thr)
+            sq = np.sqrt(lam_eigs)
+            inertia = (u * lam_eigs) @ u.T
+            lam_half = (u * sq) @ u.T
+            lam_neg_half = (u / sq) @ u.T
+            w, v = np.linalg.eigh((lam_neg_half * self._k_diag) @ lam_neg_half)
+            np.maximum(w, 0.0, out=w)
+            damping = lam_half @ ((v * (2.0 * g.damping_ratio * np.sqrt(w))) @ v.T) @ lam_half
+            self._model = (mass_inv, inertia, damping)
+        else:
+            mass_inv, inertia, damping = self._model
+        self._steps += 1
         jm = jac @ mass_inv
-        s, u = np.linalg.eigh(jm @ jac.T)  # Lambda^-1 = U diag(s) U^T (lower triangle read)
-        thr = g.singular_threshold
-        lam_eigs = 1.0 / s if s[0] >= thr else _damped_inverse_eigs(s, thr)
-        sq = np.sqrt(lam_eigs)
-        inertia = (u * lam_eigs) @ u.T
-        lam_half = (u * sq) @ u.T
-        lam_neg_half = (u / sq) @ u.T
-        w, v = np.linalg.eigh((lam_neg_half * self._k_diag) @ lam_neg_half)
-        np.maximum(w, 0.0, out=w)
-        damping = lam_half @ ((v * (2.0 * g.damping_ratio * np.sqrt(w))) @ v.T) @ lam_half
 
         error = np.empty(6)
         np.subtract(target.x_m, arm.x_m, out=error[:3])

@@ -428,3 +428,27 @@ def test_posture_task_moves_the_elbow_but_not_the_cuff(monkeypatch: pytest.Monke
         worst = max(worst, float(np.linalg.norm(sim.cuff_m() - held)))
     assert np.abs(sim.q - q_start).max() > 0.05  # the redundancy moved
     assert worst < 0.002  # the cuff barely did
+
+
+def test_refreshing_the_model_every_5_steps_tracks_as_well_as_every_step(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Lambda, D_c and M^-1 at 200 Hz (the torque law at 1 kHz) give the same reach as the
+    exact controller to a fraction of a millimetre, under the unmodelled forearm."""
+    traces = []
+    for every in (1, 5):
+        sim = PandaSim(models=_models("builtin", 1.75, monkeypatch))
+        sim.controller.model_update_every = every
+        sim.controller.reset()
+        sim.run_until(0.3)
+        path = sim.plan_to(np.array(HOME_CUFF_M) + [0.15, -0.15, -0.1])
+        dev = []
+        while sim.time_s < path.t_end_s + 0.3:
+            sim.step()
+            dev.append(float(np.linalg.norm(sim.cuff_m() - sim.desired()[0])))
+        traces.append((np.array(dev), sim.cuff_m(), sim.max_ratio))
+    (d1, end1, r1), (d5, end5, r5) = traces
+    assert abs(float(np.sqrt(np.mean(d5**2))) - float(np.sqrt(np.mean(d1**2)))) < 2e-4
+    assert float(np.max(np.abs(d5 - d1))) < 5e-4
+    assert float(np.linalg.norm(end5 - end1)) < 2e-4
+    assert r5 <= 1.0 and abs(r5 - r1) < 0.02
