@@ -276,7 +276,7 @@ class CartesianImpedance:
         g = self.gains
         jac = arm.jac
         if self._model is None or self._steps % self.model_update_every == 0:
-            mass_inv = np.linalg.inv(arm.mass)
+            mass_inv: FloatArray = np.asarray(np.linalg.inv(arm.mass), dtype=np.float64)
             s, u = np.linalg.eigh(jac @ mass_inv @ jac.T)  # Lambda^-1 = U diag(s) U^T (lower triangle read)
             thr = g.singular_threshold
             lam_eigs = 1.0 / s if s[0] >= thr else _damped_inverse_eigs(s, thr)
