@@ -168,3 +168,44 @@ export const HEALTH_LABEL = {
   disconnected: "Disconnected",
   connecting: "Connecting",
 };
+
+// The emergency stop's keys: Space or Escape stop the arm from anywhere on the page (Space
+// still types a space in a text box), and a hint says when the 3-D view (an iframe) has the
+// keyboard, where key presses never reach this page. ``stop`` must never wait for anything.
+function typingIn(t) {
+  if (!t) return false;
+  if (t.isContentEditable || t.tagName === "TEXTAREA") return true;
+  return t.tagName === "INPUT" && !["radio", "checkbox", "button", "submit", "reset", "range"].includes(t.type);
+}
+
+export function bindEmergencyStopKeys(stop, keyHint) {
+  window.addEventListener(
+    "keydown",
+    (ev) => {
+      const space = ev.code === "Space" || ev.key === " ";
+      if (ev.key === "Escape" || (space && !typingIn(ev.target))) {
+        ev.preventDefault();
+        ev.stopPropagation();
+        if (!ev.repeat) stop();
+      }
+    },
+    { capture: true },
+  );
+  // A focused button would otherwise also "click" on the Space key's release.
+  window.addEventListener(
+    "keyup",
+    (ev) => {
+      if ((ev.code === "Space" || ev.key === " ") && !typingIn(ev.target)) ev.preventDefault();
+    },
+    { capture: true },
+  );
+  if (!keyHint) return;
+  window.addEventListener("blur", () => {
+    setTimeout(() => {
+      keyHint.hidden = !(document.activeElement && document.activeElement.tagName === "IFRAME");
+    }, 0);
+  });
+  window.addEventListener("focus", () => {
+    keyHint.hidden = true;
+  });
+}

@@ -1,6 +1,6 @@
 // Live control: start/stop, the emergency stop (button, Space, Escape), live state, event log,
 // and the simulated participant panel when the simulated backend is in use.
-import { api, el, fmt, fmtVec, fillParticipantSelect, poll, showNotice, $ } from "./api.js";
+import { api, bindEmergencyStopKeys, el, fmt, fmtVec, fillParticipantSelect, poll, showNotice, $ } from "./api.js";
 
 const select = $("#participant");
 const startBtn = $("#start");
@@ -29,36 +29,7 @@ async function emergencyStop() {
 }
 
 estopBtn.addEventListener("click", emergencyStop);
-window.addEventListener(
-  "keydown",
-  (ev) => {
-    if (ev.code === "Space" || ev.key === " " || ev.key === "Escape") {
-      ev.preventDefault();
-      ev.stopPropagation();
-      if (!ev.repeat) emergencyStop();
-    }
-  },
-  { capture: true },
-);
-// A focused button would otherwise also "click" on the Space key's release.
-window.addEventListener(
-  "keyup",
-  (ev) => {
-    if (ev.code === "Space" || ev.key === " ") ev.preventDefault();
-  },
-  { capture: true },
-);
-
-// Key presses inside the 3-D view (an iframe) never reach this page: say so while it has focus.
-const keyHint = $("#key-hint");
-window.addEventListener("blur", () => {
-  setTimeout(() => {
-    keyHint.hidden = !(document.activeElement && document.activeElement.tagName === "IFRAME");
-  }, 0);
-});
-window.addEventListener("focus", () => {
-  keyHint.hidden = true;
-});
+bindEmergencyStopKeys(emergencyStop, $("#key-hint"));
 
 resetBtn.addEventListener("click", async () => {
   try {

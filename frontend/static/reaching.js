@@ -1,7 +1,7 @@
 // Gaze-assisted reaching (paper 001): the study, its gaze-button layout editor, a run on the
 // rig with its live view, the emergency stop (button, Space, Escape), an audio confirmation
 // of every selection, and the stored results as plots.
-import { api, el, fmt, fmtDate, pct, poll, showNotice, $ } from "./api.js";
+import { api, bindEmergencyStopKeys, el, fmt, fmtDate, pct, poll, showNotice, $ } from "./api.js";
 
 const SVG_NS = "http://www.w3.org/2000/svg";
 const SUBROUTINE = { 1: "without robot support", 2: "with robot support", 3: "with support and learning" };
@@ -603,7 +603,7 @@ async function emergencyStop() {
     const s = await api("/reaching/estop", { method: "POST" });
     render(s);
     if (s.subroutine === null || s.subroutine === undefined) {
-      showNotice(runError, "info", "No run has been started, so there was nothing to stop.", "The arm is not being driven from this page.");
+      showNotice(runError, "info", "No run was going on; the emergency stop is latched all the same.", "No run can start until you press “Reset emergency stop”.");
     }
   } catch (err) {
     banner.textContent = "EMERGENCY STOP REQUEST FAILED — use the arm's hardware stop now.";
@@ -612,44 +612,7 @@ async function emergencyStop() {
 }
 
 estopBtn.addEventListener("click", emergencyStop);
-
-// Space or Escape stop the arm from anywhere on the page; Space still types a space in a text box.
-function typingIn(t) {
-  if (!t) return false;
-  if (t.isContentEditable || t.tagName === "TEXTAREA") return true;
-  return t.tagName === "INPUT" && !["radio", "checkbox", "button", "submit", "reset", "range"].includes(t.type);
-}
-window.addEventListener(
-  "keydown",
-  (ev) => {
-    const space = ev.code === "Space" || ev.key === " ";
-    if (ev.key === "Escape" || (space && !typingIn(ev.target))) {
-      ev.preventDefault();
-      ev.stopPropagation();
-      if (!ev.repeat) emergencyStop();
-    }
-  },
-  { capture: true },
-);
-// A focused button would otherwise also "click" on the Space key's release.
-window.addEventListener(
-  "keyup",
-  (ev) => {
-    if ((ev.code === "Space" || ev.key === " ") && !typingIn(ev.target)) ev.preventDefault();
-  },
-  { capture: true },
-);
-
-// Key presses inside the 3-D view (an iframe) never reach this page: say so while it has focus.
-const keyHint = $("#key-hint");
-window.addEventListener("blur", () => {
-  setTimeout(() => {
-    keyHint.hidden = !(document.activeElement && document.activeElement.tagName === "IFRAME");
-  }, 0);
-});
-window.addEventListener("focus", () => {
-  keyHint.hidden = true;
-});
+bindEmergencyStopKeys(emergencyStop, $("#key-hint"));
 
 resetBtn.addEventListener("click", async () => {
   try {
