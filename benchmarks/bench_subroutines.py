@@ -159,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     viewed, updates, nbytes = rtf(args.rtf_seconds, with_view=True)
     print(f"  without the 3-D view                    RTF {bare:5.1f}")
     print(
-        f"  with the 3-D view streaming (20 Hz)     RTF {viewed:5.1f}   ({updates} scene updates, {nbytes / 1e6:.1f} MB to the client)"
+        f"  with the 3-D view streaming             RTF {viewed:5.1f}   (scene updated at {updates:.1f} Hz, "
+        f"{VIEW_HZ:.0f} Hz asked; {nbytes / 1e6:.1f} MB to the client)"
     )
     print(f"load average at end: {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
     verdict = "met" if viewed >= 5.0 else "NOT met"
