@@ -26,6 +26,14 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
         yield c
 
 
+@pytest.fixture
+def long_run_client(tmp_path: Path) -> Iterator[TestClient]:
+    """A 24-reach schedule at real time: a run that is surely still going when stopped."""
+    settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
+    with TestClient(create_app(settings, start_threads=False)) as c:
+        yield c
+
+
 def test_the_layout_is_the_papers_until_a_study_saves_its_own(client: TestClient) -> None:
     ws = client.get("/api/v1/reaching/workspace").json()
     assert [b["name"] for b in ws["layout"]["buttons"]] == ["L", "S", "RP"]
@@ -94,6 +102,11 @@ def test_a_run_reaches_every_target_and_is_stored(client: TestClient) -> None:
         assert time.monotonic() < deadline, "the run did not finish"
         time.sleep(0.2)
     assert s["error"] is None and s["saved_run_id"] is not None
+    # Selections stay with the run: each console reads them after its own cursor.
+    all_sel = client.get("/api/v1/reaching/state").json()["selections"]
+    assert len(all_sel) >= 4 and client.get("/api/v1/reaching/state").json()["selections"] == all_sel
+    later = client.get(f"/api/v1/reaching/state?since_s={all_sel[1]['t_s']}").json()["selections"]
+    assert later == [x for x in all_sel if x["t_s"] > all_sel[1]["t_s"]] and len(later) < len(all_sel)
     kinds = " ".join(d["kind"] for d in client.get("/api/v1/devices").json())
     assert "Panda" in kinds and "EyeX" in kinds
     assert s["done"] == s["total"] == 4
@@ -103,7 +116,8 @@ def test_a_run_reaches_every_target_and_is_stored(client: TestClient) -> None:
     assert len(runs[0]["reaches"]) == 4 and all(x["duration_s"] > 0 for x in runs[0]["reaches"])
 
 
-def test_stop_and_emergency_stop(client: TestClient) -> None:
+def test_stop_and_emergency_stop(long_run_client: TestClient) -> None:
+    client = long_run_client
     pid = client.post("/api/v1/participants", json={"code": "P02"}).json()["id"]
     # Pressed before any run: latched all the same, and the reset clears it.
     assert client.post("/api/v1/reaching/estop").json()["estopped"]
@@ -129,14 +143,7 @@ def test_stop_and_emergency_stop(client: TestClient) -> None:
         client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).status_code == 201
     )
     assert client.get("/api/v1/reaching/state").json()["ended_by"] is None
-    time.sleep(1.0)
-    # Selections after a cursor: a second console sees the same ones as the first.
-    all_sel = client.get("/api/v1/reaching/state").json()["selections"]
-    again = client.get("/api/v1/reaching/state").json()["selections"]
-    assert again[: len(all_sel)] == all_sel
-    if all_sel:
-        later = client.get(f"/api/v1/reaching/state?since_s={all_sel[0]['t_s']}").json()["selections"]
-        assert all(x["t_s"] > all_sel[0]["t_s"] for x in later)
+    assert client.get("/api/v1/reaching/state").json()["running"]
     client.post("/api/v1/reaching/stop")
     time.sleep(0.3)
     s = client.get("/api/v1/reaching/state").json()
