@@ -195,7 +195,6 @@ class SimReacher:
 
     def _start_hand(self, t_s: float, goal: tuple[float, float], width_px: float) -> None:
         here = self.hand_px(t_s)
-        self._hand_px = here
         d = math.hypot(goal[0] - here[0], goal[1] - here[1])
         duration = self.p.fitts_a_s + self.p.fitts_b_s_per_bit * math.log2(max(2.0 * d / width_px, 1.0))
         self._move = (t_s + self.p.hand_lag_s, here, goal, duration)
@@ -253,8 +252,14 @@ class SimReacher:
             return
         if self._learning:
             self._pattern_pos += 1
-            if self._pattern_pos == len(self.pattern) and index == self.pattern[0]:
-                # One cycle taught and the pattern goes on: let the robot replay it.
+            n = len(self.pattern)
+            if index != self.pattern[self._pattern_pos % n]:
+                # The pattern broke off before it repeated: give up teaching (S), reach by gaze.
+                self._plan = [stop.name]
+                self._learning = False
+                self._pattern_pos = 0
+            elif self._pattern_pos == n:
+                # One cycle taught and the pattern starts again: let the robot replay it.
                 self._plan = [learn.name]
                 self._learning = False
                 self._replaying = True
