@@ -18,6 +18,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 from backend.errors import ConflictError, InputDataError, NotFoundError
+from backend.study.tlx import TlxResponse
 
 CalibrationStatus = Literal["pending", "accepted", "rejected", "superseded"]
 _CODE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")
@@ -83,6 +84,22 @@ class _ReachingRunRow(_Base):
     result_json: Mapped[str] = mapped_column(Text)
 
 
+class _TlxRow(_Base):
+    """One NASA-TLX questionnaire (backend.study.tlx), optionally after a reaching run."""
+
+    __tablename__ = "tlx_responses"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), index=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"), index=True)
+    reaching_run_id: Mapped[int | None] = mapped_column(ForeignKey("reaching_runs.id"), default=None)
+    subroutine: Mapped[int | None] = mapped_column(default=None)
+    created_at: Mapped[dt.datetime]
+    ratings_json: Mapped[str] = mapped_column(Text)
+    pairwise_json: Mapped[str | None] = mapped_column(Text, default=None)
+    raw: Mapped[float]
+    weighted: Mapped[float | None] = mapped_column(default=None)
+
+
 @dataclass(frozen=True)
 class Study:
     id: int
@@ -101,6 +118,20 @@ class ReachingRunRecord:
     total_s: float
     success_rate: float
     result: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class TlxRecord:
+    id: int
+    study_id: int
+    participant_id: int
+    reaching_run_id: int | None
+    subroutine: int | None
+    created_at: dt.datetime
+    ratings: dict[str, int]
+    pairwise: list[list[str]] | None
+    raw: float
+    weighted: float | None
 
 
 @dataclass(frozen=True)
@@ -379,6 +410,63 @@ class Store:
                 q = q.where(_ReachingRunRow.participant_id == participant_id)
             return [_reaching(r) for r in s.scalars(q.order_by(_ReachingRunRow.id)).all()]
 
+    # -- NASA-TLX questionnaires -------------------------------------------------------------
+    def add_tlx_response(
+        self,
+        study_id: int,
+        participant_id: int,
+        response: TlxResponse,
+        reaching_run_id: int | None = None,
+        subroutine: int | None = None,
+    ) -> TlxRecord:
+        """Store a validated questionnaire; a reaching run must be this participant's in this study
+        (its subroutine is taken when none is given, and must agree when one is)."""
+        if subroutine is not None and subroutine not in (1, 2, 3):
+            raise InputDataError(f"subroutine must be 1, 2 or 3, got {subroutine}")
+        ratings = json.dumps(response.ratings)
+        pairwise = None if response.choices is None else json.dumps([list(c) for c in response.choices])
+        with self._session.begin() as s:
+            self._study_row(s, study_id)
+            if s.get(_ParticipantRow, participant_id) is None:
+                raise NotFoundError(f"participant {participant_id} does not exist")
+            if reaching_run_id is not None:
+                run = s.get(_ReachingRunRow, reaching_run_id)
+                if run is None:
+                    raise NotFoundError(f"reaching run {reaching_run_id} does not exist")
+                if run.study_id != study_id or run.participant_id != participant_id:
+                    raise InputDataError(
+                        f"reaching run {reaching_run_id} belongs to another participant or study: "
+                        "open the questionnaire from that run's results"
+                    )
+                if subroutine is None:
+                    subroutine = run.subroutine
+                elif subroutine != run.subroutine:
+                    raise InputDataError(
+                        f"reaching run {reaching_run_id} was subroutine {run.subroutine}, not {subroutine}"
+                    )
+            row = _TlxRow(
+                study_id=study_id,
+                participant_id=participant_id,
+                reaching_run_id=reaching_run_id,
+                subroutine=subroutine,
+                created_at=_now(),
+                ratings_json=ratings,
+                pairwise_json=pairwise,
+                raw=response.raw,
+                weighted=response.weighted,
+            )
+            s.add(row)
+            s.flush()
+            return _tlx(row)
+
+    def list_tlx_responses(self, study_id: int, participant_id: int | None = None) -> list[TlxRecord]:
+        with self._session() as s:
+            self._study_row(s, study_id)
+            q = select(_TlxRow).where(_TlxRow.study_id == study_id)
+            if participant_id is not None:
+                q = q.where(_TlxRow.participant_id == participant_id)
+            return [_tlx(r) for r in s.scalars(q.order_by(_TlxRow.id)).all()]
+
     @staticmethod
     def _calibration_row(s: Session, calibration_id: int) -> _CalibrationRow:
         row = s.get(_CalibrationRow, calibration_id)
@@ -413,6 +501,21 @@ def _reaching(row: _ReachingRunRow) -> ReachingRunRecord:
         row.total_s,
         row.success_rate,
         dict(json.loads(row.result_json)),
+    )
+
+
+def _tlx(row: _TlxRow) -> TlxRecord:
+    return TlxRecord(
+        row.id,
+        row.study_id,
+        row.participant_id,
+        row.reaching_run_id,
+        row.subroutine,
+        row.created_at,
+        {k: int(v) for k, v in json.loads(row.ratings_json).items()},
+        None if row.pairwise_json is None else [list(c) for c in json.loads(row.pairwise_json)],
+        row.raw,
+        row.weighted,
     )
 
 

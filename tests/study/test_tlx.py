@@ -120,7 +120,7 @@ def test_bad_pairwise_answers_name_the_problem() -> None:
     with pytest.raises(InputDataError, match=r"must be \[a, b, chosen\]"):
         tlx.weights_from_choices([["mental", "physical"], *good[1:]])
     with pytest.raises(InputDataError, match="list of"):
-        tlx.weights_from_choices("mental")  # type: ignore[arg-type]
+        tlx.weights_from_choices("mental")
 
 
 def test_weights_that_do_not_sum_to_15_are_refused() -> None:
