@@ -137,7 +137,9 @@ def subscale(key: str) -> Subscale:
     try:
         return _BY_KEY[key]
     except KeyError:
-        raise InputDataError(f"{key!r} is not a NASA-TLX subscale (expected one of {', '.join(KEYS)})") from None
+        raise InputDataError(
+            f"{key!r} is not a NASA-TLX subscale (expected one of {', '.join(KEYS)})"
+        ) from None
 
 
 def pairs() -> list[tuple[str, str]]:
@@ -204,7 +206,9 @@ def validate_choices(choices: Sequence[Sequence[Any]]) -> list[tuple[str, str, s
             raise InputDataError(f"the pair {a}/{b} is answered twice (answer {i})")
         seen.add(pair)
         if chosen not in (a, b):
-            raise InputDataError(f"pairwise answer {i} ({a} or {b}) chose {chosen!r}, which is neither of the two")
+            raise InputDataError(
+                f"pairwise answer {i} ({a} or {b}) chose {chosen!r}, which is neither of the two"
+            )
         out.append((a, b, chosen))
     return out
 
@@ -220,10 +224,14 @@ def weights_from_choices(choices: Sequence[Sequence[Any]]) -> dict[str, int]:
 def weighted_tlx(ratings: Mapping[str, Any], weights: Mapping[str, int]) -> float:
     """sum(rating x weight) / 15."""
     r = validate_ratings(ratings)
-    if set(weights) != set(KEYS) or sum(weights.values()) != N_PAIRS or any(
-        not 0 <= weights[k] <= len(KEYS) - 1 for k in KEYS
+    if (
+        set(weights) != set(KEYS)
+        or sum(weights.values()) != N_PAIRS
+        or any(not 0 <= weights[k] <= len(KEYS) - 1 for k in KEYS)
     ):
-        raise InputDataError(f"the weights must give each of the six subscales 0-5, 15 in all, got {dict(weights)}")
+        raise InputDataError(
+            f"the weights must give each of the six subscales 0-5, 15 in all, got {dict(weights)}"
+        )
     return sum(r[k] * weights[k] for k in KEYS) / N_PAIRS
 
 

@@ -46,7 +46,11 @@ def test_responses_are_stored_listed_and_survive_reopening(store: Store, tmp_pat
     assert [r.id for r in both] == [a.id, b.id]
     first = both[0]
     assert first.ratings == RATINGS
-    assert first.pairwise is not None and len(first.pairwise) == 15 and first.pairwise[0] == ["mental", "physical", "mental"]
+    assert (
+        first.pairwise is not None
+        and len(first.pairwise) == 15
+        and first.pairwise[0] == ["mental", "physical", "mental"]
+    )
     assert [r.id for r in again.list_tlx_responses(study, participant_id=p2)] == [b.id]
     assert again.list_tlx_responses(again.default_study().id) == []
 
