@@ -20,6 +20,7 @@ _PAGES = {
     "/calibration": ("calibration.html", "calibration"),
     "/calibration/participant": ("participant_calibration.html", "participant_calibration"),
     "/control": ("control.html", "control"),
+    "/tlx": ("tlx.html", "tlx"),
     "/reaching": ("reaching.html", "reaching"),
 }
 

@@ -898,7 +898,7 @@ async function loadResults() {
   const who = $("#results-who");
   if (!pid || studyId === null) {
     who.textContent = "";
-    tbody.replaceChildren(el("tr", {}, el("td", { colspan: 6, class: "muted" }, "Choose a participant to see their runs.")));
+    tbody.replaceChildren(el("tr", {}, el("td", { colspan: 7, class: "muted" }, "Choose a participant to see their runs.")));
     renderTotalChart([]);
     renderReachChart([]);
     return;
@@ -914,7 +914,7 @@ async function loadResults() {
   }
   runs.sort((a, b) => b.id - a.id);
   if (!runs.length) {
-    tbody.replaceChildren(el("tr", {}, el("td", { colspan: 6, class: "muted" }, "No runs stored yet for this participant in this study. Start a run above; it appears here when it finishes.")));
+    tbody.replaceChildren(el("tr", {}, el("td", { colspan: 7, class: "muted" }, "No runs stored yet for this participant in this study. Start a run above; it appears here when it finishes.")));
   } else {
     tbody.replaceChildren(
       ...runs.map((r) =>
@@ -927,10 +927,24 @@ async function loadResults() {
           el("td", { class: "num" }, fmtTotal(r.total_s)),
           el("td", { class: "num" }, pct(r.success_rate)),
           el("td", { class: "num" }, typeof r.mean_reach_s === "number" ? `${fmt(r.mean_reach_s, 2)} s` : "–"),
+          el(
+            "td",
+            {},
+            el(
+              "a",
+              {
+                href: `/tlx?participant_id=${pid}&study_id=${studyId}&reaching_run_id=${r.id}&subroutine=${r.subroutine}&pairs=1`,
+                target: "_blank",
+                rel: "noopener",
+              },
+              "NASA-TLX",
+            ),
+          ),
         ),
       ),
     );
   }
+  $("#tlx-results").href = `/tlx?results=1&participant_id=${pid}&study_id=${studyId}`;
   renderTotalChart(runs);
   renderReachChart(runs);
 }

@@ -142,6 +142,11 @@ def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, t
     assert "finished and saved" in page.locator("#state-banner").inner_text()
     runs = _api(console, f"/reaching/results?participant_id={pid}")
     assert len(runs) == 1 and runs[0]["subroutine"] == 2
+    # The run's row hands the participant the NASA-TLX questionnaire for this run.
+    tlx = page.locator("#results-table a", has_text="NASA-TLX").first.get_attribute("href") or ""
+    assert (
+        f"reaching_run_id={runs[0]['id']}" in tlx and "subroutine=2" in tlx and f"participant_id={pid}" in tlx
+    )
     flow.shot(page, tmp_path, "reaching_after_run")
 
     # A second run, stopped by the emergency stop.
