@@ -8,16 +8,19 @@ the previously accepted one as superseded ("rejected" is kept for explicit refus
 from __future__ import annotations
 
 import datetime as dt
+import io
 import json
 import re
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
 from sqlalchemy import ForeignKey, LargeBinary, String, Text, create_engine, event, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 from backend.errors import ConflictError, InputDataError, NotFoundError
+from backend.study.emg import EmgAnalysis, downsample
 from backend.study.tlx import TlxResponse
 
 CalibrationStatus = Literal["pending", "accepted", "rejected", "superseded"]
@@ -132,6 +135,39 @@ class TlxRecord:
     pairwise: list[list[str]] | None
     raw: float
     weighted: float | None
+
+
+class _EmgImportRow(_Base):
+    """One imported EMG recording (backend.study.emg): normalised envelopes at ~100 Hz, per-run means."""
+
+    __tablename__ = "emg_imports"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), index=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"), index=True)
+    created_at: Mapped[dt.datetime]
+    source_name: Mapped[str] = mapped_column(String(255))
+    rate_hz: Mapped[float]
+    muscles_json: Mapped[str] = mapped_column(Text)
+    n_samples: Mapped[int]
+    # np.savez_compressed: "t_s" and one float32 array per muscle plus "global".
+    envelopes: Mapped[bytes] = mapped_column(LargeBinary)
+    # {"runs": {run: {muscle|"global": mean}}, "mvc": {muscle: level}, "mvc_source": str}
+    summary_json: Mapped[str] = mapped_column(Text)
+
+
+@dataclass(frozen=True)
+class EmgImportRecord:
+    id: int
+    study_id: int
+    participant_id: int
+    created_at: dt.datetime
+    source_name: str
+    rate_hz: float
+    muscles: list[str]
+    n_samples: int
+    summary: dict[str, dict[str, float]]
+    mvc: dict[str, float]
+    mvc_source: str
 
 
 @dataclass(frozen=True)
@@ -467,6 +503,77 @@ class Store:
                 q = q.where(_TlxRow.participant_id == participant_id)
             return [_tlx(r) for r in s.scalars(q.order_by(_TlxRow.id)).all()]
 
+    # -- EMG imports ---------------------------------------------------------------------------
+    def add_emg_import(
+        self,
+        study_id: int,
+        participant_id: int,
+        analysis: EmgAnalysis,
+        *,
+        source_name: str,
+        n_samples: int,
+        store_rate_hz: float = 100.0,
+    ) -> EmgImportRecord:
+        """Store an analysed EMG recording (one transaction: a failure stores nothing)."""
+        t, series = downsample(analysis, store_rate_hz)
+        buf = io.BytesIO()
+        if {"t_s", "allow_pickle"} & set(series):
+            raise InputDataError("a muscle cannot be named 't_s' or 'allow_pickle'; nothing was stored")
+        arrays: dict[str, Any] = {"t_s": t, **{k: v.astype(np.float32) for k, v in series.items()}}
+        np.savez_compressed(buf, **arrays)
+        try:
+            summary = json.dumps(
+                {"runs": analysis.summary, "mvc": analysis.mvc, "mvc_source": analysis.mvc_source},
+                allow_nan=False,
+            )
+        except ValueError:
+            raise InputDataError("the EMG summary holds a non-finite value; nothing was stored") from None
+        with self._session.begin() as s:
+            self._study_row(s, study_id)
+            if s.get(_ParticipantRow, participant_id) is None:
+                raise NotFoundError(f"participant {participant_id} does not exist")
+            row = _EmgImportRow(
+                study_id=study_id,
+                participant_id=participant_id,
+                created_at=_now(),
+                source_name=source_name[:255],
+                rate_hz=float(analysis.rate_hz),
+                muscles_json=json.dumps(analysis.muscles),
+                n_samples=int(n_samples),
+                envelopes=buf.getvalue(),
+                summary_json=summary,
+            )
+            s.add(row)
+            s.flush()
+            return _emg(row)
+
+    def list_emg_imports(self, study_id: int, participant_id: int | None = None) -> list[EmgImportRecord]:
+        with self._session() as s:
+            self._study_row(s, study_id)
+            q = select(_EmgImportRow).where(_EmgImportRow.study_id == study_id)
+            if participant_id is not None:
+                q = q.where(_EmgImportRow.participant_id == participant_id)
+            return [_emg(r) for r in s.scalars(q.order_by(_EmgImportRow.id)).all()]
+
+    def emg_import(self, import_id: int) -> EmgImportRecord:
+        with self._session() as s:
+            return _emg(self._emg_row(s, import_id))
+
+    def emg_envelopes(self, import_id: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The stored envelopes: time (session clock, s) and {muscle|"global": normalised envelope}."""
+        with self._session() as s:
+            blob = self._emg_row(s, import_id).envelopes
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            series = {k: np.asarray(z[k], dtype=np.float64) for k in z.files if k != "t_s"}
+            return np.asarray(z["t_s"], dtype=np.float64), series
+
+    @staticmethod
+    def _emg_row(s: Session, import_id: int) -> _EmgImportRow:
+        row = s.get(_EmgImportRow, import_id)
+        if row is None:
+            raise NotFoundError(f"EMG import {import_id} does not exist")
+        return row
+
     @staticmethod
     def _calibration_row(s: Session, calibration_id: int) -> _CalibrationRow:
         row = s.get(_CalibrationRow, calibration_id)
@@ -516,6 +623,23 @@ def _tlx(row: _TlxRow) -> TlxRecord:
         None if row.pairwise_json is None else [list(c) for c in json.loads(row.pairwise_json)],
         row.raw,
         row.weighted,
+    )
+
+
+def _emg(row: _EmgImportRow) -> EmgImportRecord:
+    summary = json.loads(row.summary_json)
+    return EmgImportRecord(
+        row.id,
+        row.study_id,
+        row.participant_id,
+        row.created_at,
+        row.source_name,
+        row.rate_hz,
+        [str(m) for m in json.loads(row.muscles_json)],
+        row.n_samples,
+        {str(r): {str(m): float(v) for m, v in vals.items()} for r, vals in summary["runs"].items()},
+        {str(m): float(v) for m, v in summary["mvc"].items()},
+        str(summary["mvc_source"]),
     )
 
 
