@@ -570,6 +570,7 @@ class EmgAnalysis:
     mvc: dict[str, float]
     mvc_source: Literal["mvc recording", "experiment maximum"]
     summary: dict[str, dict[str, float]]  # run -> muscle (and "global") -> mean
+    runs: tuple[Run, ...] = ()  # the run windows (name, start, end) on the session clock
 
     @property
     def muscles(self) -> list[str]:
@@ -607,6 +608,7 @@ def analyse(
         mvc=mvc,
         mvc_source=source,
         summary=summary,
+        runs=tuple((str(n), float(a), float(b)) for n, a, b in runs),
     )
 
 

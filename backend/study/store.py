@@ -11,7 +11,7 @@ import datetime as dt
 import io
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -168,6 +168,7 @@ class EmgImportRecord:
     summary: dict[str, dict[str, float]]
     mvc: dict[str, float]
     mvc_source: str
+    runs: list[tuple[str, float, float]] = field(default_factory=list)  # run windows (name, start, end)
 
 
 @dataclass(frozen=True)
@@ -523,7 +524,12 @@ class Store:
         np.savez_compressed(buf, **arrays)
         try:
             summary = json.dumps(
-                {"runs": analysis.summary, "mvc": analysis.mvc, "mvc_source": analysis.mvc_source},
+                {
+                    "runs": analysis.summary,
+                    "mvc": analysis.mvc,
+                    "mvc_source": analysis.mvc_source,
+                    "windows": [list(w) for w in analysis.runs],
+                },
                 allow_nan=False,
             )
         except ValueError:
@@ -640,6 +646,7 @@ def _emg(row: _EmgImportRow) -> EmgImportRecord:
         {str(r): {str(m): float(v) for m, v in vals.items()} for r, vals in summary["runs"].items()},
         {str(m): float(v) for m, v in summary["mvc"].items()},
         str(summary["mvc_source"]),
+        [(str(n), float(a), float(b)) for n, a, b in summary.get("windows", [])],
     )
 
 

@@ -42,6 +42,7 @@ def test_an_import_is_stored_listed_and_survives_reopening(store: Store, tmp_pat
     assert a.mvc_source == "experiment maximum" and set(a.mvc) == set(emg.DEFAULT_MUSCLES)
     assert a.summary["sub1"]["global"] == pytest.approx(1.0, rel=0.03)
     assert a.summary["sub2"]["global"] == pytest.approx(0.3, rel=0.03)
+    assert a.runs == [("sub1", 0.5, 2.5), ("sub2", 3.5, 5.5)]
     assert [r.id for r in store.list_emg_imports(study)] == [a.id, b.id]
     assert [r.id for r in store.list_emg_imports(study, participant_id=p2)] == [b.id]
     store.close()
