@@ -11,7 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import calibration, control, devices, pages, participants, reaching, sim, tlx
+from backend.api import calibration, control, devices, emg, pages, participants, reaching, sim, tlx
 from backend.config import Settings
 from backend.errors import (
     CalibrationError,
@@ -91,7 +91,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         status = next((code for cls, code in _STATUS.items() if isinstance(exc, cls)), 400)
         return JSONResponse({"detail": str(exc)}, status_code=status)
 
-    for module in (devices, participants, calibration, control, sim, reaching, tlx):
+    for module in (devices, participants, calibration, control, sim, reaching, tlx, emg):
         app.include_router(module.router, prefix="/api/v1")
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=str(pages.FRONTEND_DIR / "static")), name="static")
