@@ -46,6 +46,7 @@ import numpy as np
 
 from backend.errors import DeviceError, InputDataError
 from backend.types import DEFAULT_WORK_VOLUME, Vec3, WorkVolume
+from sim import menagerie
 
 log = logging.getLogger(__name__)
 
@@ -188,18 +189,7 @@ def menagerie_available_offline() -> bool:
     True when ``MENAGERIE_ROOT`` holds a ``trossen_wx250s/`` folder, or the package's cache
     already has the model. False when the package is missing or does not know the robot.
     """
-    try:
-        import mujoco_menagerie
-    except ImportError:
-        return False
-    try:
-        robot = mujoco_menagerie.get(MENAGERIE_ROBOT)
-        cache = mujoco_menagerie.Cache()
-    except Exception:  # a broken registry means "not available"
-        return False
-    if cache.root is not None:
-        return (cache.root / robot.name).is_dir()
-    return bool(cache.is_cached(robot))
+    return menagerie.available_offline(MENAGERIE_ROBOT)
 
 
 # --- loading ----------------------------------------------------------------------------------

@@ -40,6 +40,7 @@ import numpy.typing as npt
 
 from backend.control.impedance import orientation_error
 from backend.errors import DeviceError, InputDataError
+from sim import menagerie
 
 log = logging.getLogger(__name__)
 
@@ -142,18 +143,7 @@ class IkResult:
 
 def menagerie_panda_available_offline() -> bool:
     """Whether the Menagerie Panda loads without network I/O (``MENAGERIE_ROOT`` or the cache)."""
-    try:
-        import mujoco_menagerie
-    except ImportError:
-        return False
-    try:
-        robot = mujoco_menagerie.get(MENAGERIE_ROBOT)
-        cache = mujoco_menagerie.Cache()
-    except Exception:  # a broken registry means "not available"
-        return False
-    if cache.root is not None:
-        return (cache.root / robot.name).is_dir()
-    return bool(cache.is_cached(robot))
+    return menagerie.available_offline(MENAGERIE_ROBOT)
 
 
 # --- loading ----------------------------------------------------------------------------------
