@@ -22,6 +22,7 @@ _PAGES = {
     "/control": ("control.html", "control"),
     "/tlx": ("tlx.html", "tlx"),
     "/reaching": ("reaching.html", "reaching"),
+    "/emg": ("emg.html", "emg"),
 }
 
 
