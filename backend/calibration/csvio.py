@@ -21,7 +21,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,9 +54,10 @@ class PupilTable:
         return int(self.t_s.shape[0])
 
 
-def _err(
+def csv_error(
     path: str, problem: str, fix: str, line: int | None = None, column: str | None = None
 ) -> InputDataError:
+    """``InputDataError`` saying where (file, line, column), what is wrong and what to do."""
     where = path
     if line is not None:
         where += f", line {line}"
@@ -65,7 +66,8 @@ def _err(
     return InputDataError(f"{where}: {problem}. {fix}")
 
 
-def _open_text(path: str) -> IO[str]:
+def open_csv_text(path: str) -> IO[str]:
+    """A CSV file for reading (UTF-8, BOM accepted), or ``InputDataError`` saying why not."""
     p = Path(path)
     if not p.exists():
         raise InputDataError(f"{path}: file not found. Check the path.")
@@ -84,7 +86,7 @@ def _parse_number(text: str, path: str, line: int, column: str, allow_missing: b
     if s in _MISSING:
         if allow_missing:
             return math.nan
-        raise _err(
+        raise csv_error(
             path,
             "the cell is empty or NaN, but this column needs a number on every row",
             "Fill it in or remove the row",
@@ -94,7 +96,7 @@ def _parse_number(text: str, path: str, line: int, column: str, allow_missing: b
     try:
         v = float(s)
     except ValueError:
-        raise _err(
+        raise csv_error(
             path,
             f"{s[:40]!r} is not a number",
             "Use plain decimal numbers (a dot as decimal separator)",
@@ -102,7 +104,7 @@ def _parse_number(text: str, path: str, line: int, column: str, allow_missing: b
             column,
         ) from None
     if not math.isfinite(v):
-        raise _err(
+        raise csv_error(
             path,
             f"{s!r} is not a finite number",
             "Use finite values (leave a pupil cell empty when the eye was not detected)",
@@ -115,7 +117,7 @@ def _parse_number(text: str, path: str, line: int, column: str, allow_missing: b
 def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) -> PupilTable:
     """Parse a TRAIN (``with_targets``) or INPUT file; ``InputDataError`` on any problem."""
     required = TRAIN_COLUMNS if with_targets else INPUT_COLUMNS
-    with _open_text(path) as fh:
+    with open_csv_text(path) as fh:
         try:
             rows = list(_rows(fh))
         except UnicodeDecodeError:
@@ -132,7 +134,7 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
     names = [h.strip() for h in header]
     dupes = sorted({n for n in names if names.count(n) > 1 and n})
     if dupes:
-        raise _err(
+        raise csv_error(
             path,
             f"the header repeats the column(s) {', '.join(dupes)}",
             "Keep one column of each name",
@@ -140,7 +142,7 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
         )
     missing = [c for c in required if c not in names]
     if missing:
-        raise _err(
+        raise csv_error(
             path,
             f"missing column(s) {', '.join(missing)} (found: {', '.join(n for n in names if n) or 'none'})",
             f"The header must name {', '.join(required)}",
@@ -156,7 +158,7 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
     lines = np.empty(n, dtype=np.int64)
     for i, (line, cells) in enumerate(data):
         if len(cells) != len(names):
-            raise _err(
+            raise csv_error(
                 path,
                 f"expected {len(names)} cells as in the header, found {len(cells)}",
                 "Check for missing or extra commas",
@@ -170,7 +172,7 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
         for eye, (cx, cy) in (("left", (0, 1)), ("right", (2, 3))):
             if math.isnan(pupils[i, cx]) != math.isnan(pupils[i, cy]):
                 bad = PUPIL_COLUMNS[cy] if math.isnan(pupils[i, cy]) else PUPIL_COLUMNS[cx]
-                raise _err(
+                raise csv_error(
                     path,
                     f"the {eye} pupil has one coordinate but not the other",
                     "Leave both cells of an undetected eye empty, or fill in both",
@@ -184,7 +186,7 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
         bad_rows = np.flatnonzero(np.diff(t) <= 0)
         if bad_rows.size:
             j = int(bad_rows[0]) + 1
-            raise _err(
+            raise csv_error(
                 path,
                 f"t_s {t_text[j]} does not come after the previous row's {t_text[j - 1]}",
                 "Rows must be in time order with strictly increasing t_s",
@@ -207,8 +209,8 @@ def _fmt(v: float) -> str:
 
 
 @contextlib.contextmanager
-def atomic_text_writer(path: str) -> Iterator[IO[str]]:
-    """Write to a temporary file beside ``path``; rename it into place only on success."""
+def _atomic_file(path: str, mode: str, what: str) -> Iterator[IO[Any]]:
+    """A temporary file beside ``path``, renamed into place only when the block succeeds."""
     target = Path(path)
     directory = target.parent if str(target.parent) else Path(".")
     if not directory.is_dir():
@@ -216,10 +218,11 @@ def atomic_text_writer(path: str) -> Iterator[IO[str]]:
             f"{path}: the directory {directory} does not exist. Create it or choose another output path."
         )
     if target.is_dir():
-        raise InputDataError(f"{path}: is a directory. Give a file name for the output.")
+        raise InputDataError(f"{path}: is a directory. Give a file name for the {what}.")
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+        opened = os.fdopen(fd, mode, encoding="utf-8", newline="") if "b" not in mode else os.fdopen(fd, mode)
+        with opened as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
@@ -230,26 +233,16 @@ def atomic_text_writer(path: str) -> Iterator[IO[str]]:
         raise
 
 
+@contextlib.contextmanager
+def atomic_text_writer(path: str) -> Iterator[IO[str]]:
+    """Write to a temporary file beside ``path``; rename it into place only on success."""
+    with _atomic_file(path, "w", "output") as fh:
+        yield fh
+
+
 def atomic_write_bytes(path: str, data: bytes) -> None:
-    target = Path(path)
-    directory = target.parent if str(target.parent) else Path(".")
-    if not directory.is_dir():
-        raise InputDataError(
-            f"{path}: the directory {directory} does not exist. Create it or choose another output path."
-        )
-    if target.is_dir():
-        raise InputDataError(f"{path}: is a directory. Give a file name for the model.")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with _atomic_file(path, "wb", "model") as fh:
+        fh.write(data)
 
 
 def write_predictions(

@@ -36,7 +36,7 @@ from typing import IO, TYPE_CHECKING, Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.calibration.csvio import atomic_text_writer
+from backend.calibration.csvio import atomic_text_writer, csv_error, open_csv_text
 from backend.errors import InputDataError, VergenceError
 
 if TYPE_CHECKING:
@@ -68,17 +68,6 @@ def _warn(msg: str) -> None:
     sys.stderr.write(f"warning: {msg}\n")
 
 
-def _err(
-    path: str, problem: str, fix: str, line: int | None = None, column: str | None = None
-) -> InputDataError:
-    where = path
-    if line is not None:
-        where += f", line {line}"
-    if column is not None:
-        where += f", column {column!r}"
-    return InputDataError(f"{where}: {problem}. {fix}")
-
-
 @dataclass(frozen=True, eq=False)
 class GazeTable:
     """The rows of an INPUT file. ``t_s`` has the time of every row (NaN where the cell
@@ -94,20 +83,6 @@ class GazeTable:
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
-
-
-def _open_text(path: str) -> IO[str]:
-    p = Path(path)
-    if not p.exists():
-        raise InputDataError(f"{path}: file not found. Check the path.")
-    if p.is_dir():
-        raise InputDataError(f"{path}: is a directory, not a CSV file. Give the path of the file.")
-    try:
-        return open(p, encoding="utf-8-sig", newline="")
-    except OSError as exc:
-        raise InputDataError(
-            f"{path}: cannot be read ({exc.strerror}). Check the file's permissions."
-        ) from exc
 
 
 def _rows(fh: IO[str]) -> Iterator[tuple[int, list[str]]]:
@@ -128,7 +103,7 @@ def _number(text: str, path: str, line: int, column: str) -> float:
     try:
         v = float(s)
     except ValueError:
-        raise _err(
+        raise csv_error(
             path,
             f"{s[:40]!r} is not a number",
             "Use plain decimal numbers (a dot as decimal separator)",
@@ -136,7 +111,7 @@ def _number(text: str, path: str, line: int, column: str) -> float:
             column,
         ) from None
     if not math.isfinite(v):
-        raise _err(
+        raise csv_error(
             path,
             f"{s!r} is not a finite number",
             "Use finite values (leave the cell empty where there is no value)",
@@ -159,7 +134,7 @@ def _flag(text: str, path: str, line: int) -> bool:
     if v in (0.0, 1.0):
         return v == 1.0
     shown = repr(text.strip()[:40]) if text.strip() else "an empty cell"
-    raise _err(
+    raise csv_error(
         path,
         f"{shown} is not a validity flag",
         "Write 1 (or true) where the sample is valid and 0 (or false) where the tracker lost the eye",
@@ -170,7 +145,7 @@ def _flag(text: str, path: str, line: int) -> bool:
 
 def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
     """Parse an INPUT file; ``InputDataError`` naming file, line and column on any problem."""
-    with _open_text(path) as fh:
+    with open_csv_text(path) as fh:
         try:
             rows = list(_rows(fh))
         except UnicodeDecodeError:
@@ -188,7 +163,7 @@ def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
     names = [h.strip() for h in header]
     dupes = sorted({n for n in names if n and names.count(n) > 1})
     if dupes:
-        raise _err(
+        raise csv_error(
             path,
             f"the header repeats the column(s) {', '.join(dupes)}",
             "Keep one column of each name",
@@ -200,10 +175,10 @@ def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
         fix = f"The header must name {', '.join(REQUIRED_COLUMNS)}"
         if "t_s" in missing:
             fix += " (t_s may be left empty on every row: then --rate-hz gives the times)"
-        raise _err(path, f"missing column(s) {', '.join(missing)} (found: {found})", fix, header_line)
+        raise csv_error(path, f"missing column(s) {', '.join(missing)} (found: {found})", fix, header_line)
     data = rows[1:]
     if not data:
-        raise _err(
+        raise csv_error(
             path,
             "the file has a header but no samples",
             "Add one row per gaze sample below the header",
@@ -219,7 +194,7 @@ def read_gaze_table(path: str, *, zero_is_loss: bool = False) -> GazeTable:
     lines = np.empty(n, dtype=np.int64)
     for i, (line, cells) in enumerate(data):
         if len(cells) != len(names):
-            raise _err(
+            raise csv_error(
                 path,
                 f"expected {len(names)} cells as in the header, found {len(cells)}",
                 "Check for missing or extra commas",
@@ -251,7 +226,7 @@ def resolve_times(table: GazeTable, rate_hz: float) -> NDArray[np.float64]:
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         i0, i1 = int(given[bad[0]]), int(given[bad[0] + 1])
-        raise _err(
+        raise csv_error(
             path,
             f"t_s {float(t[i1])!r} does not come after the earlier t_s {float(t[i0])!r} (line {int(table.lines[i0])})",
             "Rows must be in time order with strictly increasing t_s",
@@ -286,7 +261,7 @@ def resolve_times(table: GazeTable, rate_hz: float) -> NDArray[np.float64]:
     if bad.size:  # a given time comes before the times filled in for the empty cells ahead of it
         j = int(bad[0]) + 1
         a = int(last_given[j - 1])
-        raise _err(
+        raise csv_error(
             path,
             f"t_s {float(t[j])!r} does not come after {float(t[j - 1])!r}, the time filled in for the empty t_s cell(s) "
             f"from line {int(table.lines[a + 1])} at {rate_hz:g} Hz",
