@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     from backend.calibration import cli as calibration_cli
 
     calibration_cli.register(sub)
-    from sim import reach_cli
+    from backend.runtime import reach_cli
 
     reach_cli.register(sub)
     from backend.gaze import cli as gaze_cli

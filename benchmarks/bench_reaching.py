@@ -3,7 +3,7 @@ and the real-time factor of the 1 kHz impedance loop.
 
 Each condition (model x forearm load) runs the same quintic reaches from the home pose to the
 eight corners and the centre of the reach volume (``sim.panda_sim.PANDA_REACH``), at the
-default 0.25 m/s peak speed, through ``sim.reach_cli.run_reach`` (what ``vergence sim reach``
+default 0.25 m/s peak speed, through ``backend.runtime.reach_cli.run_reach`` (what ``vergence sim reach``
 runs): 1 s of settling at home under the load, the quintic, 0.5 s holding the goal. The load
 is on the plant only; the controller's compensation never knows it.
 
@@ -26,9 +26,9 @@ import time
 
 import numpy as np
 
+from backend.runtime.reach_cli import ReachTrace, run_reach
 from sim.panda_model import HOME_CUFF_M, load_panda, menagerie_panda_available_offline
 from sim.panda_sim import PANDA_REACH
-from sim.reach_cli import ReachTrace, run_reach
 
 TARGET_FINAL_MM = 5.0
 TARGET_RMS_LOADED_MM = 10.0

@@ -25,10 +25,10 @@ import websockets.sync.client
 
 from backend.control.buttons import ButtonLayout
 from backend.runtime.reaching import PATTERN, ReachingSession
+from backend.runtime.reaching_rig import ReachingWorld, default_panel
 from backend.study.reaching_task import RunResult, Subroutine, schedule
 from backend.view3d.live import reaching_snapshot
 from backend.view3d.scene import Scene3D, start_viser
-from sim.reaching_world import ReachingWorld, default_panel
 
 PAPER_S = {2: 313.0, 3: 247.0}
 VIEW_HZ = 20.0

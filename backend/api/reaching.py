@@ -202,7 +202,7 @@ def workspace(store: StoreDep, reaching: ReachingDep, study_id: int | None = Que
 
 
 def _workspace(sid: int, store: StoreDep, reaching: ReachingDep) -> WorkspaceOut:
-    from sim.reaching_world import BOARD
+    from backend.runtime.reaching_rig import BOARD
 
     measured = store.workspace_plane(sid)
     return WorkspaceOut(

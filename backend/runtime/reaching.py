@@ -41,6 +41,7 @@ from backend.control.workspace_mode import (
     WorkspaceModeConfig,
 )
 from backend.errors import ConflictError, InputDataError
+from backend.runtime.reaching_rig import BOARD, HOVER_M, ReachingWorld, SimReacher, default_panel
 from backend.study.reaching_task import (
     GuidedReachingRun,
     ReachResult,
@@ -52,7 +53,6 @@ from backend.study.reaching_task import (
 )
 from backend.study.store import Store
 from backend.types import ArmCommand, DeviceStatus, Vec3
-from sim.reaching_world import BOARD, HOVER_M, ReachingWorld, SimReacher, default_panel
 
 log = logging.getLogger(__name__)
 

@@ -153,7 +153,7 @@ def test_stop_and_emergency_stop(long_run_client: TestClient) -> None:
 
 def test_the_plane_is_measured_by_touching_its_corners_and_used_by_the_next_run(client: TestClient) -> None:
     from backend.control.workspace import WorkspacePlane
-    from sim.reaching_world import HOVER_M, plane_in_base
+    from backend.runtime.reaching_rig import HOVER_M, plane_in_base
 
     study = client.post("/api/v1/studies", json={"name": "measured"}).json()
     assert not client.get(f"/api/v1/reaching/workspace?study_id={study['id']}").json()["plane_measured"]

@@ -8,8 +8,8 @@ import pytest
 
 from backend.control.buttons import ButtonLayout
 from backend.runtime.reaching import ReachingSession
+from backend.runtime.reaching_rig import ReachingWorld, default_panel
 from backend.study.reaching_task import Subroutine, schedule
-from sim.reaching_world import ReachingWorld, default_panel
 
 PATTERN = (0, 2, 4)
 
@@ -88,8 +88,8 @@ def test_lost_gaze_holds_the_arm_and_the_emergency_stop_latches() -> None:
 
 @pytest.mark.parametrize("corner", [(0, 0), (1024, 0), (1024, 768), (0, 768)])
 def test_the_whole_board_is_inside_the_arms_reach(corner: tuple[int, int]) -> None:
+    from backend.runtime.reaching_rig import HOVER_M, plane_in_base
     from sim.panda_model import reach_check
-    from sim.reaching_world import HOVER_M, plane_in_base
 
     world = ReachingWorld(seed=1, source="builtin")
     p = plane_in_base().to_base(corner[0], corner[1], HOVER_M)

@@ -269,9 +269,9 @@ def test_the_workspace_plane_buttons_gaze_and_learned_path_are_drawn(scene: Scen
 def test_the_reaching_rig_is_drawn_from_a_live_session(scene: Scene3D) -> None:
     from backend.control.buttons import ButtonLayout
     from backend.runtime.reaching import ReachingSession
+    from backend.runtime.reaching_rig import ReachingWorld, default_panel
     from backend.study.reaching_task import Subroutine, schedule
     from backend.view3d.live import reaching_snapshot
-    from sim.reaching_world import ReachingWorld, default_panel
 
     world = ReachingWorld(seed=2, source="builtin")
     panel = default_panel()

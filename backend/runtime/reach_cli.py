@@ -25,12 +25,10 @@ target directory and renamed into place only when complete.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import math
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +37,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from backend.calibration.csvio import atomic_text_writer
 from backend.control.quintic import PEAK_SPEED_FACTOR, QuinticPath, rest_to_rest_duration_s
 from backend.errors import DeviceError, InputDataError, VergenceError
 from sim.panda_model import (
@@ -165,23 +164,11 @@ def _check_output_path(path: str) -> Path:
 
 def write_trace(path: str, trace: ReachTrace) -> None:
     """The CSV, written to a temporary file beside ``path`` and renamed into place."""
-    target = _check_output_path(path)
-    directory = target.parent if str(target.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(HEADER + "\n")
-            for r in trace.rows:
-                fh.write(
-                    f"{r[0]:.3f},{r[1]:.6f},{r[2]:.6f},{r[3]:.6f},{r[4]:.6f},{r[5]:.6f},{r[6]:.6f},{r[7]:.4f}\n"
-                )
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    _check_output_path(path)
+    with atomic_text_writer(path) as fh:
+        fh.write(HEADER + "\n")
+        for r in trace.rows:
+            fh.write(f"{r[0]:.3f},{r[1]:.6f},{r[2]:.6f},{r[3]:.6f},{r[4]:.6f},{r[5]:.6f},{r[6]:.6f},{r[7]:.4f}\n")
 
 
 def _cmd_reach(args: argparse.Namespace) -> int:

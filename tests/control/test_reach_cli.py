@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from backend.cli import main as vergence
+from backend.runtime.reach_cli import HEADER
 from sim.panda_model import HOME_CUFF_M
-from sim.reach_cli import HEADER
 
 
 def _run(tmp_path: pathlib.Path, *args: str, out: str = "trace.csv") -> tuple[int, pathlib.Path]:
