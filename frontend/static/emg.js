@@ -229,12 +229,14 @@ form.addEventListener("submit", async (ev) => {
   uploadStatus.textContent = "Uploading… 0 %";
   try {
     const rec = await upload(body);
-    progress.classList.add("ok");
-    uploadStatus.textContent = "";
-    showNotice(uploadError, "ok", `“${rec.source_name}” imported.`, `${rec.muscles.length} muscles at ${fmt(rec.rate_hz, 0)} Hz, ${rec.runs.length} run windows; its plot is shown below.`);
+    // The table is refreshed before the success notice, so "imported" always
+    // means the new row (and its plot) is already on the page.
     selectedId = rec.id;
     await loadImports();
     await loadRunNames();
+    progress.classList.add("ok");
+    uploadStatus.textContent = "";
+    showNotice(uploadError, "ok", `“${rec.source_name}” imported.`, `${rec.muscles.length} muscles at ${fmt(rec.rate_hz, 0)} Hz, ${rec.runs.length} run windows; its plot is shown below.`);
   } catch (err) {
     uploadStatus.textContent = "";
     progress.hidden = true;
