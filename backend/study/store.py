@@ -15,20 +15,18 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from sqlalchemy import ForeignKey, LargeBinary, String, Text, create_engine, event, select
+from sqlalchemy import ForeignKey, LargeBinary, String, Text, select
 from sqlalchemy.engine import Engine
-from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from backend.errors import ConflictError, InputDataError, NotFoundError
+from backend.study.db import Base as _Base
+from backend.study.db import connect, create_schema, utcnow
 from backend.study.emg import EmgAnalysis, downsample
 from backend.study.tlx import TlxResponse
 
 CalibrationStatus = Literal["pending", "accepted", "rejected", "superseded"]
 _CODE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")
-
-
-class _Base(DeclarativeBase):
-    pass
 
 
 class _ParticipantRow(_Base):
@@ -191,16 +189,13 @@ class CalibrationRecord:
     validation_mean_cm: float | None
 
 
-def _now() -> dt.datetime:
-    return dt.datetime.now(dt.UTC).replace(tzinfo=None)
+_now = utcnow
 
 
 class Store:
     def __init__(self, url: str) -> None:
-        self.engine: Engine = create_engine(url)
-        if url.startswith("sqlite"):
-            event.listen(self.engine, "connect", _sqlite_pragmas)
-        _Base.metadata.create_all(self.engine)
+        self.engine: Engine = connect(url)
+        create_schema(self.engine)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
 
     def close(self) -> None:
@@ -649,10 +644,3 @@ def _emg(row: _EmgImportRow) -> EmgImportRecord:
         [(str(n), float(a), float(b)) for n, a, b in summary.get("windows", [])],
     )
 
-
-def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
-    cursor = dbapi_connection.cursor()
-    # WAL keeps earlier commits readable after a crash mid-write; foreign keys on.
-    cursor.execute("PRAGMA journal_mode=WAL")
-    cursor.execute("PRAGMA foreign_keys=ON")
-    cursor.close()
