@@ -23,6 +23,7 @@ from backend.errors import ConflictError, InputDataError, NotFoundError
 from backend.study.db import Base as _Base
 from backend.study.db import connect, create_schema, utcnow
 from backend.study.emg import EmgAnalysis, downsample
+from backend.study.sessions import SessionStore, add_reaching_run_to_session
 from backend.study.tlx import TlxResponse
 
 CalibrationStatus = Literal["pending", "accepted", "rejected", "superseded"]
@@ -197,6 +198,7 @@ class Store:
         self.engine: Engine = connect(url)
         create_schema(self.engine)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
+        self.sessions = SessionStore(self._session)
 
     def close(self) -> None:
         self.engine.dispose()
@@ -432,6 +434,7 @@ class Store:
             )
             s.add(row)
             s.flush()
+            add_reaching_run_to_session(s, row, result)
             return _reaching(row)
 
     def list_reaching_runs(self, study_id: int, participant_id: int | None = None) -> list[ReachingRunRecord]:
