@@ -444,6 +444,26 @@ def add_reaching_run_to_session(s: Session, reaching_row: Any, result: dict[str,
         )
 
 
+def session_for(s: Session, study_id: int, participant_id: int, session_id: int | None) -> int | None:
+    """The session a questionnaire or EMG import belongs to: the one named (which must be
+    this participant's in this study), else the participant's running session there, else none."""
+    if session_id is not None:
+        row = _get(s, SessionRow, session_id, "session")
+        if row.study_id != study_id or row.participant_id != participant_id:
+            raise InputDataError(
+                f"session {session_id} belongs to another participant or study: choose one of this participant's sessions"
+            )
+        return row.id
+    running = s.scalars(
+        select(SessionRow.id).where(
+            SessionRow.participant_id == participant_id,
+            SessionRow.study_id == study_id,
+            SessionRow.status == "running",
+        )
+    ).first()
+    return running
+
+
 def _get(s: Session, model: type[T], key: int, what: str) -> T:
     row = s.get(model, key)
     if row is None:

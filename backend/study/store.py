@@ -23,7 +23,7 @@ from backend.errors import ConflictError, InputDataError, NotFoundError
 from backend.study.db import Base as _Base
 from backend.study.db import connect, create_schema, utcnow
 from backend.study.emg import EmgAnalysis, downsample
-from backend.study.sessions import SessionStore, add_reaching_run_to_session
+from backend.study.sessions import SessionStore, add_reaching_run_to_session, session_for
 from backend.study.tlx import TlxResponse
 
 CalibrationStatus = Literal["pending", "accepted", "rejected", "superseded"]
@@ -100,6 +100,8 @@ class _TlxRow(_Base):
     pairwise_json: Mapped[str | None] = mapped_column(Text, default=None)
     raw: Mapped[float]
     weighted: Mapped[float | None] = mapped_column(default=None)
+    # The session it was given in (the participant's running session at the time, if any).
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id"), default=None, index=True)
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,7 @@ class TlxRecord:
     pairwise: list[list[str]] | None
     raw: float
     weighted: float | None
+    session_id: int | None = None
 
 
 class _EmgImportRow(_Base):
@@ -152,6 +155,8 @@ class _EmgImportRow(_Base):
     envelopes: Mapped[bytes] = mapped_column(LargeBinary)
     # {"runs": {run: {muscle|"global": mean}}, "mvc": {muscle: level}, "mvc_source": str}
     summary_json: Mapped[str] = mapped_column(Text)
+    # The session the recording belongs to: chosen at import, else the running one, else none.
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id"), default=None, index=True)
 
 
 @dataclass(frozen=True)
@@ -168,6 +173,7 @@ class EmgImportRecord:
     mvc: dict[str, float]
     mvc_source: str
     runs: list[tuple[str, float, float]] = field(default_factory=list)  # run windows (name, start, end)
+    session_id: int | None = None
 
 
 @dataclass(frozen=True)
@@ -453,6 +459,7 @@ class Store:
         response: TlxResponse,
         reaching_run_id: int | None = None,
         subroutine: int | None = None,
+        session_id: int | None = None,
     ) -> TlxRecord:
         """Store a validated questionnaire; a reaching run must be this participant's in this study
         (its subroutine is taken when none is given, and must agree when one is)."""
@@ -489,6 +496,7 @@ class Store:
                 pairwise_json=pairwise,
                 raw=response.raw,
                 weighted=response.weighted,
+                session_id=session_for(s, study_id, participant_id, session_id),
             )
             s.add(row)
             s.flush()
@@ -512,6 +520,7 @@ class Store:
         source_name: str,
         n_samples: int,
         store_rate_hz: float = 100.0,
+        session_id: int | None = None,
     ) -> EmgImportRecord:
         """Store an analysed EMG recording (one transaction: a failure stores nothing)."""
         t, series = downsample(analysis, store_rate_hz)
@@ -546,6 +555,7 @@ class Store:
                 n_samples=int(n_samples),
                 envelopes=buf.getvalue(),
                 summary_json=summary,
+                session_id=session_for(s, study_id, participant_id, session_id),
             )
             s.add(row)
             s.flush()
@@ -627,6 +637,7 @@ def _tlx(row: _TlxRow) -> TlxRecord:
         None if row.pairwise_json is None else [list(c) for c in json.loads(row.pairwise_json)],
         row.raw,
         row.weighted,
+        row.session_id,
     )
 
 
@@ -645,5 +656,5 @@ def _emg(row: _EmgImportRow) -> EmgImportRecord:
         {str(m): float(v) for m, v in summary["mvc"].items()},
         str(summary["mvc_source"]),
         [(str(n), float(a), float(b)) for n, a, b in summary.get("windows", [])],
+        row.session_id,
     )
-

@@ -117,3 +117,20 @@ def test_a_stored_reaching_result_is_filed_in_the_running_session(store: Store) 
     store.sessions.end_session(s.id)
     store.add_reaching_run(s.study_id, s.participant_id, result)
     assert len(store.sessions.list_runs(s.id)) == 1
+
+
+def test_questionnaires_join_the_running_session_and_foreign_sessions_are_refused(store: Store) -> None:
+    from backend.study.tlx import SUBSCALES, TlxResponse
+
+    ratings = {sc.key: 50 for sc in SUBSCALES}
+    s = _session(store)
+    other = _session(store, "P02")
+    during = store.add_tlx_response(s.study_id, s.participant_id, TlxResponse.build(ratings))
+    assert during.session_id == s.id
+    with pytest.raises(InputDataError, match="another participant"):
+        store.add_tlx_response(s.study_id, s.participant_id, TlxResponse.build(ratings), session_id=other.id)
+    assert len(store.list_tlx_responses(s.study_id, s.participant_id)) == 1
+    store.sessions.end_session(s.id)
+    after = store.add_tlx_response(s.study_id, s.participant_id, TlxResponse.build(ratings))
+    named = store.add_tlx_response(s.study_id, s.participant_id, TlxResponse.build(ratings), session_id=s.id)
+    assert (after.session_id, named.session_id) == (None, s.id)
