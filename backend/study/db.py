@@ -1,22 +1,65 @@
-"""The database: one declarative base for every table, and how an engine is opened.
+"""The database: one declarative base for every table, how an engine is opened, and the migrations.
 
 SQLite (the embedded default) and PostgreSQL (labs sharing one database) are both
 first-class; a URL picks one. The schema is owned by the Alembic migrations in
-``backend/study/migrations``.
+``backend/study/migrations``: :func:`migrate` upgrades a database to the newest revision,
+adopting one made before migrations existed (``create_all``, no ``alembic_version``).
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import importlib
+import io
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
-from sqlalchemy import create_engine, event
-from sqlalchemy.engine import Engine
+from alembic import command
+from alembic.config import Config
+from alembic.operations import Operations
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Index, MetaData, Table, create_engine, event, inspect, text
+from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.orm import DeclarativeBase
+
+log = logging.getLogger(__name__)
+
+# The modules whose import registers tables on Base.metadata (migrations and autogenerate
+# import them). Append a module here when it defines tables, and add a migration for them
+# (`make migration MSG="..."`). A listed module that does not exist yet is skipped.
+TABLE_MODULES: tuple[str, ...] = ("backend.study.store", "backend.study.sessions")
+
+# Constraint names are part of the schema a migration refers to: fixed by convention, the same
+# on SQLite and PostgreSQL (instead of each back end's own default names). "ix" is SQLAlchemy's
+# default, so the indexes of databases made by the old create_all already have these names.
+# A CheckConstraint must be given a name (it fills %(constraint_name)s).
+NAMING_CONVENTION: dict[str, str] = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_N_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+MIGRATIONS_DIR = Path(__file__).resolve().with_name("migrations")
+# The revision that describes the schema the old create_all made; older databases are adopted at it.
+BASELINE_REVISION = "0001"
+# pg_advisory_xact_lock key serialising migrations of one PostgreSQL database ("VERGENCE").
+_PG_LOCK_KEY = 0x56455247454E4345
+# How long a second process waits for another one's SQLite migration to finish [ms].
+_SQLITE_MIGRATION_WAIT_MS = 600_000
 
 
 class Base(DeclarativeBase):
-    pass
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class SchemaMismatchError(RuntimeError):
+    """A database without migration history whose tables are not the ones this application made."""
 
 
 def utcnow() -> dt.datetime:
@@ -31,11 +74,195 @@ def connect(url: str) -> Engine:
     return engine
 
 
-def create_schema(engine: Engine) -> None:
-    # Importing the table modules registers them on Base.metadata.
-    import backend.study.store  # noqa: F401
+def import_table_modules() -> None:
+    """Register every table on Base.metadata by importing TABLE_MODULES (those that exist)."""
+    for name in TABLE_MODULES:
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            # Only the listed module (or its package) being absent is skipped; a missing
+            # dependency inside an existing module is a real error.
+            if exc.name is None or not (name == exc.name or name.startswith(exc.name + ".")):
+                raise
+            log.debug("table module %s does not exist (yet); skipped", name)
 
-    Base.metadata.create_all(engine)
+
+def alembic_config(connection: Connection | None = None) -> Config:
+    """An Alembic configuration built in code (no alembic.ini): works from an installed package
+    and from any working directory. ``connection`` is the one env.py migrates."""
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR).replace("%", "%%"))
+    cfg.set_main_option("file_template", "%%(rev)s_%%(slug)s")
+    cfg.set_main_option("truncate_slug_length", "40")
+    cfg.attributes["connection"] = connection
+    return cfg
+
+
+def migrate(engine: Engine) -> None:
+    """Upgrade the database to the newest revision ("head"); a no-op when it is there.
+
+    A database made before migrations existed (tables, no ``alembic_version``) is adopted:
+    stamped at the baseline revision when its tables are the baseline's (tables or nullable
+    columns added by later versions of the old create_all are created first), then upgraded.
+    Its rows are never touched. Concurrent callers are serialised: on PostgreSQL by an
+    advisory lock, on SQLite by the database's write lock; the second finds the work done.
+    """
+    import_table_modules()
+    script = ScriptDirectory.from_config(alembic_config())
+    heads = set(script.get_heads())
+    with engine.connect() as conn:
+        # Fast path without any lock (also works on a read-only SQLite file at head).
+        if set(MigrationContext.configure(conn).get_current_heads()) == heads:
+            return
+        conn.rollback()
+    with _migration_transaction(engine) as conn:
+        # target_metadata: constraints the adoption adds are named by NAMING_CONVENTION.
+        ctx = MigrationContext.configure(conn, opts={"target_metadata": Base.metadata})
+        if not ctx.get_current_heads():
+            existing = set(inspect(conn).get_table_names())
+            if existing & _baseline_tables(script):
+                _adopt(conn, ctx, script)
+        command.upgrade(alembic_config(conn), "head")
+
+
+def create_schema(engine: Engine) -> None:
+    """What Store calls when it opens a database: run the migrations (see migrate)."""
+    migrate(engine)
+
+
+@contextmanager
+def _migration_transaction(engine: Engine) -> Iterator[Connection]:
+    """One connection in one transaction, exclusive against other migrating processes; committed
+    when the block succeeds, rolled back (nothing changed) when it raises."""
+    with engine.connect() as conn:
+        if conn.dialect.name == "postgresql":
+            conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _PG_LOCK_KEY})
+            yield conn
+            conn.commit()
+            return
+        if conn.dialect.name != "sqlite":
+            yield conn
+            conn.commit()
+            return
+        # SQLite: foreign keys off while tables may be rebuilt (batch mode drops and renames
+        # them), checked before commit -- SQLite's documented ALTER TABLE procedure. The pragma
+        # only takes effect outside a transaction; BEGIN IMMEDIATE takes the write lock now, so
+        # a second process waits here instead of both reading "no schema" and both migrating.
+        busy_ms = conn.exec_driver_sql("PRAGMA busy_timeout").scalar()
+        conn.exec_driver_sql("PRAGMA foreign_keys=OFF")
+        conn.exec_driver_sql(f"PRAGMA busy_timeout={_SQLITE_MIGRATION_WAIT_MS}")
+        try:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            yield conn
+            problems = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+            if problems:
+                raise SchemaMismatchError(f"the migration would break foreign keys: {problems[:5]}")
+            conn.commit()
+        except BaseException:
+            conn.rollback()
+            raise
+        finally:
+            try:
+                conn.exec_driver_sql("PRAGMA foreign_keys=ON")
+                conn.exec_driver_sql(f"PRAGMA busy_timeout={int(busy_ms or 0)}")
+                conn.commit()
+            except Exception:
+                conn.invalidate()  # never hand the pool a connection with foreign keys off
+                raise
+
+
+def _baseline_tables(script: ScriptDirectory) -> set[str]:
+    # Offline (as_sql): the baseline's DDL is rendered into a buffer, never executed.
+    offline = MigrationContext.configure(
+        dialect_name="sqlite", opts={"as_sql": True, "output_buffer": io.StringIO()}
+    )
+    adoption = _Adoption(offline, {}, {})
+    adoption.run_baseline(script)
+    return set(adoption.seen)
+
+
+def _adopt(conn: Connection, ctx: MigrationContext, script: ScriptDirectory) -> None:
+    insp = inspect(conn)
+    tables = {t: {c["name"]: c for c in insp.get_columns(t)} for t in insp.get_table_names()}
+    indexes = {t: {str(i["name"]) for i in insp.get_indexes(t)} for t in tables}
+    adoption = _Adoption(ctx, tables, indexes)
+    adoption.run_baseline(script)
+    ctx.stamp(script, BASELINE_REVISION)
+    log.warning(
+        "adopted a database made before migrations: stamped at revision %s%s",
+        BASELINE_REVISION,
+        f" ({'; '.join(adoption.repairs)})" if adoption.repairs else "",
+    )
+
+
+class _Adoption:
+    """Runs the baseline migration against a database that already has (some of) its tables:
+    existing tables and indexes are kept as they are (their rows untouched), missing ones are
+    created, and a nullable column an older create_all did not know yet is added. Anything else
+    (a column the baseline lacks, a missing required column) is not this application's schema:
+    refused, and the transaction rolls back with nothing changed.
+
+    It sits between the baseline's operations and the DDL they emit (the migration context's
+    implementation), so the baseline itself stays an ordinary autogenerated revision."""
+
+    def __init__(
+        self, ctx: MigrationContext, tables: dict[str, dict[str, Any]], indexes: dict[str, set[str]]
+    ) -> None:
+        self._ctx = ctx
+        self._tables = tables
+        self._indexes = indexes
+        self.seen: list[str] = []
+        self.repairs: list[str] = []
+
+    def run_baseline(self, script: ScriptDirectory) -> None:
+        baseline = script.get_revision(BASELINE_REVISION)
+        if baseline is None:
+            raise RuntimeError(f"the baseline migration {BASELINE_REVISION} is missing from {MIGRATIONS_DIR}")
+        impl = self._ctx.impl
+        create_table, create_index = impl.create_table, impl.create_index
+
+        def on_create_table(table: Table, **kw: Any) -> None:
+            self.seen.append(table.name)
+            if table.name in self._tables:
+                self._complete(table)
+            else:
+                if self._tables:
+                    self.repairs.append(f"created table {table.name}")
+                create_table(table, **kw)
+
+        def on_create_index(index: Index, **kw: Any) -> None:
+            table = index.table
+            if table is None or str(index.name) not in self._indexes.get(table.name, set()):
+                create_index(index, **kw)
+
+        impl.create_table = on_create_table  # type: ignore[method-assign]
+        impl.create_index = on_create_index  # type: ignore[method-assign]
+        try:
+            with Operations.context(self._ctx):
+                baseline.module.upgrade()
+        finally:
+            impl.create_table, impl.create_index = create_table, create_index  # type: ignore[method-assign]
+
+    def _complete(self, table: Table) -> None:
+        existing = self._tables[table.name]
+        unknown = sorted(set(existing) - set(table.columns.keys()))
+        if unknown:
+            raise SchemaMismatchError(
+                f"table {table.name} has columns this application never made ({', '.join(unknown)}): "
+                "the database was not adopted and nothing was changed"
+            )
+        for column in table.columns:
+            if column.name in existing:
+                continue
+            if not column.nullable or column.primary_key:
+                raise SchemaMismatchError(
+                    f"table {table.name} lacks the required column {column.name}: "
+                    "the database was not adopted and nothing was changed"
+                )
+            # SQLite cannot ALTER a constraint in: its foreign key goes inline with the column.
+            inline = self._ctx.dialect.name == "sqlite"
+            Operations(self._ctx).add_column(table.name, column._copy(), inline_references=inline)
+            self.repairs.append(f"added column {table.name}.{column.name}")
 
 
 def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
