@@ -1,10 +1,10 @@
-"""EMG imports in the store (real SQLite): stored with envelopes and per-run means, listed,
+"""EMG imports in the store (real SQLite and PostgreSQL): stored with envelopes and per-run means, listed,
 survive reopening; a failed import stores nothing."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,11 +28,13 @@ def _analysis(seconds: float = 6.0) -> emg.EmgAnalysis:
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Store:
-    return Store(f"sqlite:///{tmp_path / 'v.sqlite3'}")
+def store(db_url: str) -> Iterator[Store]:
+    s = Store(db_url)
+    yield s
+    s.close()
 
 
-def test_an_import_is_stored_listed_and_survives_reopening(store: Store, tmp_path: Path) -> None:
+def test_an_import_is_stored_listed_and_survives_reopening(store: Store, db_url: str) -> None:
     study = store.create_study("pilot").id
     p1 = store.create_participant("P01").id
     p2 = store.create_participant("P02").id
@@ -46,12 +48,13 @@ def test_an_import_is_stored_listed_and_survives_reopening(store: Store, tmp_pat
     assert [r.id for r in store.list_emg_imports(study)] == [a.id, b.id]
     assert [r.id for r in store.list_emg_imports(study, participant_id=p2)] == [b.id]
     store.close()
-    again = Store(f"sqlite:///{tmp_path / 'v.sqlite3'}")
+    again = Store(db_url)
     assert again.emg_import(a.id) == a
     t, series = again.emg_envelopes(a.id)
     assert set(series) == {*emg.DEFAULT_MUSCLES, "global"}
     assert len(t) == 600 and all(len(v) == 600 for v in series.values())  # 6 s at 100 Hz
     assert float(np.median(series["global"][50:250])) == pytest.approx(1.0, rel=0.03)
+    again.close()
 
 
 def test_a_failed_import_stores_nothing(store: Store) -> None:

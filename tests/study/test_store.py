@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from pathlib import Path
+from collections.abc import Iterator
 
 import pytest
 
@@ -9,8 +9,8 @@ from backend.study.store import Store
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Store:
-    s = Store(f"sqlite:///{tmp_path / 'v.sqlite3'}")
+def store(db_url: str) -> Iterator[Store]:
+    s = Store(db_url)
     yield s
     s.close()
 
@@ -29,7 +29,7 @@ def test_bad_codes_are_refused(store: Store, code: str) -> None:
         store.create_participant(code)
 
 
-def test_accepting_a_calibration_supersedes_the_previous_one(store: Store, tmp_path: Path) -> None:
+def test_accepting_a_calibration_supersedes_the_previous_one(store: Store, db_url: str) -> None:
     p = store.create_participant("P02")
     a = store.add_calibration(p.id, "gp", b"model-a", {"split": None}, 800, 0.9)
     b = store.add_calibration(p.id, "gp", b"model-b", {"split": None}, 900, 0.8)
@@ -42,7 +42,7 @@ def test_accepting_a_calibration_supersedes_the_previous_one(store: Store, tmp_p
     assert store.calibration_model(b.id) == b"model-b"
     # Reopening the database finds everything again.
     store.close()
-    again = Store(f"sqlite:///{tmp_path / 'v.sqlite3'}")
+    again = Store(db_url)
     assert again.accepted_calibration(p.id).id == b.id
     again.close()
 
@@ -56,7 +56,7 @@ def test_a_failed_write_leaves_the_store_as_it_was(store: Store) -> None:
         store.add_calibration(999, "gp", b"m", {}, 10, None)
 
 
-def test_studies_keep_their_button_layout_and_reaching_runs(store: Store, tmp_path: Path) -> None:
+def test_studies_keep_their_button_layout_and_reaching_runs(store: Store, db_url: str) -> None:
     study = store.create_study("reaching pilot")
     assert store.default_study().name == "default"
     assert store.default_study().id == store.default_study().id  # created once
@@ -79,7 +79,7 @@ def test_studies_keep_their_button_layout_and_reaching_runs(store: Store, tmp_pa
         store.add_reaching_run(study.id, 999, run)
     # A refused write stored nothing; the store reopens with what was there.
     store.close()
-    again = Store(store.engine.url.render_as_string(hide_password=False))
+    again = Store(db_url)
     assert [r.id for r in again.list_reaching_runs(study.id)] == [rec.id]
     assert again.list_reaching_runs(study.id, participant_id=p.id)[0].total_s == 250.0
     assert again.button_layout(study.id) == layout

@@ -1,8 +1,8 @@
-"""NASA-TLX questionnaires in the store (real SQLite): stored, listed, tied to a reaching run, refused."""
+"""NASA-TLX questionnaires in the store (real SQLite and PostgreSQL): stored, listed, tied to a reaching run, refused."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from collections.abc import Iterator
 
 import pytest
 
@@ -25,11 +25,13 @@ def _run(store: Store, study_id: int, participant_id: int, subroutine: int) -> i
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Store:
-    return Store(f"sqlite:///{tmp_path / 'v.sqlite3'}")
+def store(db_url: str) -> Iterator[Store]:
+    s = Store(db_url)
+    yield s
+    s.close()
 
 
-def test_responses_are_stored_listed_and_survive_reopening(store: Store, tmp_path: Path) -> None:
+def test_responses_are_stored_listed_and_survive_reopening(store: Store, db_url: str) -> None:
     study = store.create_study("pilot").id
     p1 = store.create_participant("P01").id
     p2 = store.create_participant("P02").id
@@ -41,7 +43,7 @@ def test_responses_are_stored_listed_and_survive_reopening(store: Store, tmp_pat
     assert b.weighted is None and b.pairwise is None and b.reaching_run_id is None
     store.close()
 
-    again = Store(f"sqlite:///{tmp_path / 'v.sqlite3'}")
+    again = Store(db_url)
     both = again.list_tlx_responses(study)
     assert [r.id for r in both] == [a.id, b.id]
     first = both[0]
@@ -53,6 +55,7 @@ def test_responses_are_stored_listed_and_survive_reopening(store: Store, tmp_pat
     )
     assert [r.id for r in again.list_tlx_responses(study, participant_id=p2)] == [b.id]
     assert again.list_tlx_responses(again.default_study().id) == []
+    again.close()
 
 
 def test_bad_references_are_refused_and_nothing_is_stored(store: Store) -> None:
