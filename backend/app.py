@@ -7,11 +7,13 @@ import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import calibration, control, devices, emg, pages, participants, reaching, sim, tlx
+from backend.api import auth, calibration, control, devices, emg, pages, participants, reaching, sim, tlx
+from backend.api.security import authorize
+from backend.auth.bootstrap import ensure_first_admin
 from backend.config import Settings
 from backend.errors import (
     CalibrationError,
@@ -47,6 +49,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         store = Store(settings.resolved_database_url)
+        ensure_first_admin(store, settings)
         system = VergenceSystem(settings, store)
         app.state.store = store
         app.state.system = system
@@ -91,8 +94,10 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         status = next((code for cls, code in _STATUS.items() if isinstance(exc, cls)), 400)
         return JSONResponse({"detail": str(exc)}, status_code=status)
 
-    for module in (devices, participants, calibration, control, sim, reaching, tlx, emg):
-        app.include_router(module.router, prefix="/api/v1")
+    app.state.settings = settings
+    # Every API route passes the one access policy (backend.api.security) before its handler.
+    for module in (auth, devices, participants, calibration, control, sim, reaching, tlx, emg):
+        app.include_router(module.router, prefix="/api/v1", dependencies=[Depends(authorize)])
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=str(pages.FRONTEND_DIR / "static")), name="static")
     return app

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -71,6 +71,18 @@ class ReachingSettings(BaseModel):
     participant_seed: int = 7
 
 
+class AuthSettings(BaseModel):
+    # How long a console login lasts without logging in again [h].
+    login_hours: float = Field(12.0, gt=0.0, le=24.0 * 30)
+    # How long a participant's one-time link stays usable, unless the clinician says otherwise [min].
+    link_minutes: float = Field(60.0, ge=1.0, le=7 * 24 * 60)
+    # Mark cookies Secure (sent over HTTPS only): on wherever the console is served over HTTPS.
+    secure_cookies: bool = False
+    # The first admin's password when the database has no account yet; unset: a random one
+    # is written to <data_dir>/initial-admin-password.txt.
+    admin_password: SecretStr | None = None
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VERGENCE_", env_nested_delimiter="__")
 
@@ -82,6 +94,7 @@ class Settings(BaseSettings):
     control: ControlSettings = ControlSettings()
     server: ServerSettings = ServerSettings()
     reaching: ReachingSettings = ReachingSettings()
+    auth: AuthSettings = AuthSettings()
 
     @property
     def resolved_database_url(self) -> str:

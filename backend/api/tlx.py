@@ -5,10 +5,11 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from pydantic import BaseModel
 
 from backend.api.deps import StoreDep
+from backend.api.security import SESSION_COOKIE, PrincipalDep
 from backend.study import tlx
 from backend.study.store import Store, TlxRecord
 
@@ -111,9 +112,21 @@ def scales() -> ScalesOut:
 
 
 @router.post("/tlx/responses", status_code=201)
-def add_response(body: TlxIn, store: StoreDep) -> TlxOut:
+def add_response(body: TlxIn, request: Request, store: StoreDep, who: PrincipalDep) -> TlxOut:
     response = tlx.TlxResponse.build(body.ratings, body.pairwise)
     study_id = _study_id(store, body.study_id)
+    if who.link is not None:
+        # A participant through their link: their own questionnaire only, once.
+        scope = who.link.scope
+        if (
+            who.link.purpose != "tlx"
+            or body.participant_id != who.link.participant_id
+            or study_id != who.link.study_id
+            or body.reaching_run_id != scope.get("reaching_run_id", body.reaching_run_id)
+        ):
+            raise HTTPException(
+                403, "this link is for another questionnaire: ask the study team for the right one"
+            )
     record = store.add_tlx_response(
         study_id,
         body.participant_id,
@@ -121,6 +134,8 @@ def add_response(body: TlxIn, store: StoreDep) -> TlxOut:
         reaching_run_id=body.reaching_run_id,
         subroutine=body.subroutine,
     )
+    if who.link is not None and (cookie := request.cookies.get(SESSION_COOKIE)):
+        store.accounts.close_login(cookie)
     return TlxOut.of(record)
 
 

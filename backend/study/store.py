@@ -19,6 +19,7 @@ from sqlalchemy import ForeignKey, LargeBinary, String, Text, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
+from backend.auth.accounts import AccountStore
 from backend.errors import ConflictError, InputDataError, NotFoundError
 from backend.study.db import Base as _Base
 from backend.study.db import connect, create_schema, utcnow
@@ -205,6 +206,7 @@ class Store:
         create_schema(self.engine)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
         self.sessions = SessionStore(self._session)
+        self.accounts = AccountStore(self._session)
 
     def close(self) -> None:
         self.engine.dispose()

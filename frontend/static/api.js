@@ -36,12 +36,23 @@ function detailText(detail) {
   return "";
 }
 
+// The login's CSRF token (a cookie the server sets at login), echoed on every request that
+// changes something, so that another site cannot act through this browser's login.
+export function csrfHeaders() {
+  const m = document.cookie.match(/(?:^|;\s*)vergence_csrf=([^;]+)/);
+  return m ? { "X-CSRF-Token": decodeURIComponent(m[1]) } : {};
+}
+
+const LOGGED_OUT =
+  "You are logged out (a login lasts 12 hours, or it was ended). Log in again in a new tab (/login), then retry here: nothing on this page is lost.";
+
 export async function api(path, { method = "GET", body, signal } = {}) {
   let resp;
+  const headers = { ...(method === "GET" ? {} : csrfHeaders()), ...(body === undefined ? {} : { "Content-Type": "application/json" }) };
   try {
     resp = await fetch(API + path, {
       method,
-      headers: body === undefined ? {} : { "Content-Type": "application/json" },
+      headers,
       body: body === undefined ? undefined : JSON.stringify(body),
       signal,
       cache: "no-store",
@@ -62,6 +73,7 @@ export async function api(path, { method = "GET", body, signal } = {}) {
       data = null;
     }
   }
+  if (resp.status === 401 && path !== "/auth/login") throw new ApiError(LOGGED_OUT, 401);
   if (!resp.ok) {
     const msg =
       (data && detailText(data.detail)) ||

@@ -2,7 +2,7 @@
 // channel-to-muscle mapping, the run windows and the alignment offset (with upload progress),
 // list the participant's imports with the plot of the selected one, and compare two runs over
 // the study's participants.
-import { API, ApiError, api, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, sentence, showNotice, $ } from "./api.js";
+import { API, ApiError, api, csrfHeaders, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, sentence, showNotice, $ } from "./api.js";
 
 const MUSCLES = ["deltoid", "biceps brachii", "triceps brachii"];
 const GLOBAL = "global";
@@ -168,6 +168,7 @@ function upload(body) {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
     xhr.open("POST", `${API}/emg/imports`);
+    for (const [k, v] of Object.entries(csrfHeaders())) xhr.setRequestHeader(k, v);
     xhr.upload.addEventListener("progress", (ev) => {
       if (ev.lengthComputable) {
         setProgress(ev.loaded / ev.total);

@@ -10,13 +10,14 @@ from fastapi.testclient import TestClient
 
 from backend.app import create_app
 from backend.config import Settings
+from tests.authn import authorize
 
 
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
     with TestClient(create_app(settings, start_threads=False)) as c:
-        yield c
+        yield authorize(c)
 
 
 def test_devices_report_the_simulated_gaze_marker_and_arm(client: TestClient) -> None:

@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 from backend.api import emg as emg_api
 from backend.app import create_app
 from backend.config import Settings
+from tests.authn import authorize
 
 FS = 1000.0
 MAPPING = {"deltoid": "EMG1", "biceps brachii": "EMG2", "triceps brachii": "EMG3"}
@@ -34,7 +35,7 @@ def with_emg(app: FastAPI) -> FastAPI:
 def client(tmp_path: Path) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
     with TestClient(with_emg(create_app(settings, start_threads=False))) as c:
-        yield c
+        yield authorize(c)
 
 
 def _signals(with_gain: float, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:

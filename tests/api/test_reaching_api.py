@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 
 from backend.app import create_app
 from backend.config import Settings
+from tests.authn import authorize
 
 
 @pytest.fixture
@@ -23,7 +24,7 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
         reaching={"cycles": 1, "blocks": 1, "random_between": 1},
     )
     with TestClient(create_app(settings, start_threads=False)) as c:
-        yield c
+        yield authorize(c)
 
 
 @pytest.fixture
@@ -31,7 +32,7 @@ def long_run_client(tmp_path: Path) -> Iterator[TestClient]:
     """A 24-reach schedule at real time: a run that is surely still going when stopped."""
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
     with TestClient(create_app(settings, start_threads=False)) as c:
-        yield c
+        yield authorize(c)
 
 
 def test_the_layout_is_the_papers_until_a_study_saves_its_own(client: TestClient) -> None:

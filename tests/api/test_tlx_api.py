@@ -14,6 +14,7 @@ from fastapi.testclient import TestClient
 from backend.api import tlx as tlx_api
 from backend.app import create_app
 from backend.config import Settings
+from tests.authn import authorize
 
 RATINGS = {"mental": 70, "physical": 20, "temporal": 45, "performance": 30, "effort": 60, "frustration": 10}
 PREFERENCE = ["mental", "effort", "temporal", "performance", "frustration", "physical"]
@@ -35,7 +36,7 @@ def choices(pairs: list[list[str]], order: list[str] = PREFERENCE) -> list[list[
 def client(tmp_path: Path) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
     with TestClient(with_tlx(create_app(settings, start_threads=False))) as c:
-        yield c
+        yield authorize(c)
 
 
 def _post(client: TestClient, body: dict[str, Any]) -> Any:
