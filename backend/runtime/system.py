@@ -6,7 +6,9 @@ This is the service layer the API and the 3-D view call. It owns every thread:
 - ``gaze`` and ``marker``: poll their device and publish samples on the bus, where the
   calibration collector and the live gaze cursor consume them;
 - ``control``: the calibration run's set-points, the gaze watchdog, arrival checks;
-- ``view``: snapshots to the Viser scene.
+- ``view``: snapshots to the Viser scene;
+- ``recorder`` (while a session is recorded, ``start_recording``): polls the arm for the
+  robot_state stream; the other streams are enqueued where their samples arrive.
 The same ``tick_*`` methods run in simulated time without threads (``step_sim``), so
 end-to-end tests are deterministic and faster than real time.
 """
@@ -16,9 +18,10 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from backend.calibration.model import load_model
 from backend.config import Settings
@@ -29,6 +32,7 @@ from backend.errors import ConflictError, NotFoundError
 from backend.runtime.bus import Topic
 from backend.runtime.calibration_run import CalibrationProgress, CalibrationRun
 from backend.runtime.loops import FixedRateLoop
+from backend.runtime.recorder import SessionRecorder
 from backend.study.store import Store
 from backend.types import ArmState, BinocularSample, DeviceHealth, DeviceStatus, MarkerSample, WorkVolume
 
@@ -93,6 +97,7 @@ class VergenceSystem:
         self._loops: list[FixedRateLoop] = []
         self._view_callbacks: list[Callable[[], None]] = []
         self._sim_wall_origin: tuple[float, float] | None = None
+        self._recorder: SessionRecorder | None = None
 
     # -- lifecycle ----------------------------------------------------------------------
     def open(self) -> None:
@@ -111,6 +116,8 @@ class VergenceSystem:
         ]
         for loop in self._loops:
             loop.start()
+        if self._recorder is not None:
+            self._recorder.start_loop()
 
     def add_view_loop(self, tick: Callable[[], None], rate_hz: float = 20.0) -> None:
         loop = FixedRateLoop("view", rate_hz, tick)
@@ -122,6 +129,8 @@ class VergenceSystem:
         for loop in reversed(self._loops):
             loop.stop()
         self._loops.clear()
+        if self._recorder is not None:
+            self.stop_recording()
         for device in (self.gaze, self.marker, self.arm):
             try:
                 device.close()
@@ -173,6 +182,9 @@ class VergenceSystem:
             self.tick_gaze()
             self.tick_marker()
             self.tick_control()
+            recorder = self._recorder
+            if recorder is not None:
+                recorder.tick(self.sim.clock.now())
 
     # -- devices ------------------------------------------------------------------------
     def device_statuses(self) -> list[DeviceStatus]:
@@ -265,6 +277,9 @@ class VergenceSystem:
             self._control_participant = participant_id
             self._control_calibration = record.id
             self.gaze_topic.subscribe(cursor.on_sample)
+            if self._recorder is not None:
+                self._recorder.attach_cursor(cursor)
+        self.record_event("control_started", {"participant_id": participant_id, "calibration_id": record.id})
         return self.control_state()
 
     def stop_control(self) -> ControlState:
@@ -273,6 +288,7 @@ class VergenceSystem:
             if cursor is not None:
                 self.gaze_topic.unsubscribe(cursor.on_sample)
                 self.arm.stop()
+                self.record_event("control_stopped", {})
             self._cursor = None
         return self.control_state()
 
@@ -283,11 +299,13 @@ class VergenceSystem:
         run = self._calibration
         if run is not None and run.active:
             run.cancel("emergency stop")
+        self.record_event("emergency_stop", {})
         return self.control_state()
 
     def reset_emergency_stop(self) -> ControlState:
         self.supervisor.reset_emergency_stop()
         self.arm.resume()
+        self.record_event("emergency_stop_reset", {})
         return self.control_state()
 
     def control_state(self) -> ControlState:
@@ -301,6 +319,45 @@ class VergenceSystem:
             cursor=cursor.snapshot() if cursor else None,
             arm=self.arm.state(),
         )
+
+    # -- session recordings ---------------------------------------------------------------
+    def start_recording(self, directory: Path, session_t0_s: float | None = None) -> None:
+        """Record every stream into ``directory`` (``backend.runtime.recorder``) until ``stop_recording``.
+
+        ``session_t0_s``: the device-clock time of the session's t_s = 0 (default: now).
+        ConflictError if a recording is running or ``directory`` already holds its streams.
+        """
+        with self._lock:
+            if self._recorder is not None:
+                raise ConflictError(
+                    f"a recording is already running into {self._recorder.directory}: stop it first"
+                )
+            recorder = SessionRecorder(self, Path(directory), session_t0_s)
+            if self._cursor is not None:
+                recorder.attach_cursor(self._cursor)
+            recorder.start(live=bool(self._loops))
+            self._recorder = recorder
+        recorder.record_event("recording_started", {"directory": str(directory)})
+
+    def stop_recording(self) -> dict[str, Any]:
+        """Stop the recording, write everything out, and return ``describe_recording`` of it."""
+        with self._lock:
+            recorder, self._recorder = self._recorder, None
+        if recorder is None:
+            raise ConflictError("no recording is running")
+        recorder.record_event("recording_stopped", {})
+        return recorder.stop()
+
+    @property
+    def recording_directory(self) -> Path | None:
+        recorder = self._recorder
+        return recorder.directory if recorder is not None else None
+
+    def record_event(self, kind: str, detail: Mapping[str, Any]) -> None:
+        """Append an event to the running recording (now, on the session clock); no-op when not recording."""
+        recorder = self._recorder
+        if recorder is not None:
+            recorder.record_event(kind, detail)
 
     # -- simulated participant ------------------------------------------------------------
     def require_sim(self) -> SimWorld:
