@@ -11,10 +11,8 @@ import edfio
 import httpx
 import numpy as np
 import pytest
-from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from backend.api import emg as emg_api
 from backend.app import create_app
 from backend.config import Settings
 from tests.authn import authorize
@@ -24,17 +22,10 @@ MAPPING = {"deltoid": "EMG1", "biceps brachii": "EMG2", "triceps brachii": "EMG3
 RUNS = [["sub1", 10.5, 13.5], ["sub2", 14.5, 17.5]]  # session clock (offset 10 s)
 
 
-def with_emg(app: FastAPI) -> FastAPI:
-    """The EMG router, unless the app already includes it."""
-    if not any(getattr(r, "path", None) == "/api/v1/emg/imports" for r in app.routes):
-        app.include_router(emg_api.router, prefix="/api/v1")
-    return app
-
-
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
-    with TestClient(with_emg(create_app(settings, start_threads=False))) as c:
+    with TestClient(create_app(settings, start_threads=False)) as c:
         yield authorize(c)
 
 

@@ -8,23 +8,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from backend.api import tlx as tlx_api
 from backend.app import create_app
 from backend.config import Settings
 from tests.authn import authorize
 
 RATINGS = {"mental": 70, "physical": 20, "temporal": 45, "performance": 30, "effort": 60, "frustration": 10}
 PREFERENCE = ["mental", "effort", "temporal", "performance", "frustration", "physical"]
-
-
-def with_tlx(app: FastAPI) -> FastAPI:
-    """The TLX router, unless the app already includes it."""
-    if not any(getattr(r, "path", None) == "/api/v1/tlx/scales" for r in app.routes):
-        app.include_router(tlx_api.router, prefix="/api/v1")
-    return app
 
 
 def choices(pairs: list[list[str]], order: list[str] = PREFERENCE) -> list[list[str]]:
@@ -35,7 +26,7 @@ def choices(pairs: list[list[str]], order: list[str] = PREFERENCE) -> list[list[
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
-    with TestClient(with_tlx(create_app(settings, start_threads=False))) as c:
+    with TestClient(create_app(settings, start_threads=False)) as c:
         yield authorize(c)
 
 

@@ -10,7 +10,6 @@ compared and the page says which had the lower activity.
 from __future__ import annotations
 
 import json
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,7 @@ import numpy as np
 import pytest
 
 from tests.browser import flow
-from tests.browser.conftest import ServedApp
+from tests.browser.conftest import SERVED, ServedApp, api_request
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -40,17 +39,6 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         yield served.url
 
 
-def _api(base: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    req = urllib.request.Request(
-        f"{base}/api/v1{path}",
-        data=None if body is None else json.dumps(body).encode(),
-        headers={"Content-Type": "application/json"},
-        method="GET" if body is None else "POST",
-    )
-    with urllib.request.urlopen(req, timeout=10) as resp:
-        return json.loads(resp.read())
-
-
 def _csv(quiet_gain: float, seed: int) -> str:
     """6 s at 2 kHz, three channels, louder in the first 3 s than in the last 3 s."""
     rng = np.random.default_rng(seed)
@@ -68,6 +56,7 @@ def _post_import(base: str, pid: int, text: str) -> None:
 
     r = httpx.post(
         f"{base}/api/v1/emg/imports",
+        headers={"Authorization": f"Bearer {SERVED[base].token}"},
         files={"file": ("other.csv", text.encode())},
         data={
             "participant_id": str(pid),
@@ -81,7 +70,7 @@ def _post_import(base: str, pid: int, text: str) -> None:
 
 def test_upload_list_plot_refusal_and_comparison(console: str, page: Any, tmp_path: Path) -> None:
     outside = flow.block_internet(page.context)
-    pid = _api(console, "/participants", {"code": "M01"})["id"]
+    pid = api_request(console, "/participants", {"code": "M01"})["id"]
     good = tmp_path / "m01_emg.csv"
     good.write_text(_csv(0.4, seed=1))
 
@@ -114,7 +103,7 @@ def test_upload_list_plot_refusal_and_comparison(console: str, page: Any, tmp_pa
     row = rows.first.inner_text()
     assert "m01_emg.csv" in row and "2000 Hz" in row and "experiment maximum" in row
     assert "sub1:" in row and "sub2:" in row
-    stored = _api(console, f"/emg/imports?participant_id={pid}")
+    stored = api_request(console, f"/emg/imports?participant_id={pid}")
     assert len(stored) == 1
     s = stored[0]["summary"]
     assert s["sub2"]["global"] < s["sub1"]["global"]
@@ -136,11 +125,11 @@ def test_upload_list_plot_refusal_and_comparison(console: str, page: Any, tmp_pa
     text = err.inner_text()
     assert "nothing was stored" in text and "line 8" in text and "'oops' is not a number" in text, text
     assert page.locator("#imports-table tbody tr[data-import-id]").count() == 1
-    assert len(_api(console, f"/emg/imports?participant_id={pid}")) == 1
+    assert len(api_request(console, f"/emg/imports?participant_id={pid}")) == 1
     flow.shot(page, tmp_path, "emg_refused", top=False)
 
     # A second participant (through the API), then the comparison of sub2 against sub1.
-    other = _api(console, "/participants", {"code": "M02"})["id"]
+    other = api_request(console, "/participants", {"code": "M02"})["id"]
     _post_import(console, other, _csv(0.5, seed=3))
     page.reload(wait_until="domcontentloaded")
     page.get_by_label("Participant", exact=True).select_option(label="M01 (not calibrated)")

@@ -8,9 +8,7 @@ the emergency stop during a second run shows the stopped state.
 
 from __future__ import annotations
 
-import json
 import re
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,7 +16,7 @@ from typing import Any
 import pytest
 
 from tests.browser import flow
-from tests.browser.conftest import ServedApp
+from tests.browser.conftest import ServedApp, api_request
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -40,25 +38,14 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         yield served.url
 
 
-def _api(base: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    req = urllib.request.Request(
-        f"{base}/api/v1{path}",
-        data=None if body is None else json.dumps(body).encode(),
-        headers={"Content-Type": "application/json"},
-        method="GET" if body is None else "POST",
-    )
-    with urllib.request.urlopen(req, timeout=10) as resp:
-        return json.loads(resp.read())
-
-
 def _button(base: str, name: str) -> dict[str, Any]:
-    ws = _api(base, "/reaching/workspace")
+    ws = api_request(base, "/reaching/workspace")
     return next(b for b in ws["layout"]["buttons"] if b["name"] == name)
 
 
 def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, tmp_path: Path) -> None:
     outside = flow.block_internet(page.context)
-    pid = _api(console, "/participants", {"code": "R01"})["id"]
+    pid = api_request(console, "/participants", {"code": "R01"})["id"]
 
     page.goto(console + "/reaching", wait_until="domcontentloaded")
     svg = page.locator("#layout-svg")
@@ -125,7 +112,7 @@ def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, t
         "() => document.querySelector('#plane-status').textContent.startsWith('Measured')", timeout=60_000
     )
     assert "mm (RMS)" in page.locator("#plane-status").inner_text()
-    assert _api(console, "/reaching/workspace")["plane_measured"]
+    assert api_request(console, "/reaching/workspace")["plane_measured"]
 
     # A run of subroutine 2; the click also unlocks the page's sound.
     page.get_by_label("Participant", exact=True).select_option(label="R01")
@@ -140,7 +127,7 @@ def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, t
     assert page.locator("#chart-total rect[data-subroutine='2']").count() == 1
     assert page.locator("#chart-reach circle.reach-dot").count() == 4
     assert "finished and saved" in page.locator("#state-banner").inner_text()
-    runs = _api(console, f"/reaching/results?participant_id={pid}")
+    runs = api_request(console, f"/reaching/results?participant_id={pid}")
     assert len(runs) == 1 and runs[0]["subroutine"] == 2
     # The run's row hands the participant the NASA-TLX questionnaire for this run.
     tlx = page.locator("#results-table a", has_text="NASA-TLX").first.get_attribute("href") or ""
@@ -158,7 +145,7 @@ def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, t
     )
     assert page.get_by_role("button", name="Reset emergency stop").is_enabled()
     assert page.get_by_role("button", name="Start run").is_disabled()
-    assert _api(console, "/reaching/state")["estopped"]
+    assert api_request(console, "/reaching/state")["estopped"]
     shot = flow.shot(page, tmp_path, "reaching_estop")
     print(f"screenshots: {shot.parent}")
     if page.get_by_role("button", name="Stop run").is_enabled():  # the fast clock may have ended it

@@ -5,38 +5,19 @@ server's sentence; the results mode draws the per-subroutine chart (paper 001, F
 
 from __future__ import annotations
 
-import json
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from fastapi import FastAPI
-from fastapi.responses import HTMLResponse
 
 from tests.browser import flow
-from tests.browser.conftest import ServedApp
+from tests.browser.conftest import ServedApp, api_request
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 RATINGS = {"mental": 70, "physical": 20, "temporal": 45, "performance": 30, "effort": 60, "frustration": 10}
 PREFERENCE = ["mental", "effort", "temporal", "performance", "frustration", "physical"]
-
-
-def with_tlx(app: FastAPI) -> FastAPI:
-    """The TLX router and page, unless the app already has them."""
-    from backend.api import tlx
-    from backend.api.pages import _make_page
-
-    paths = {getattr(r, "path", None) for r in app.routes}
-    if "/api/v1/tlx/scales" not in paths:
-        app.include_router(tlx.router, prefix="/api/v1")
-    if "/tlx" not in paths:
-        app.router.add_api_route(
-            "/tlx", _make_page("tlx.html", "tlx"), methods=["GET"], response_class=HTMLResponse
-        )
-    return app
 
 
 @pytest.fixture(scope="module")
@@ -49,19 +30,8 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         sim={"arm_model": "builtin"},
         server={"host": "127.0.0.1", "enable_viser": False},
     )
-    with ServedApp(with_tlx(create_app(settings, start_threads=False))) as served:
+    with ServedApp(create_app(settings, start_threads=False)) as served:
         yield served.url
-
-
-def _api(base: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    req = urllib.request.Request(
-        f"{base}/api/v1{path}",
-        data=None if body is None else json.dumps(body).encode(),
-        headers={"Content-Type": "application/json"},
-        method="GET" if body is None else "POST",
-    )
-    with urllib.request.urlopen(req, timeout=10) as resp:
-        return json.loads(resp.read())
 
 
 def _value(page: Any) -> str:
@@ -70,7 +40,7 @@ def _value(page: Any) -> str:
 
 def test_fill_six_scales_and_fifteen_pairs_and_submit(console: str, page: Any, artifacts: Path) -> None:
     outside = flow.block_internet(page.context)
-    pid = _api(console, "/participants", {"code": "X01"})["id"]
+    pid = api_request(console, "/participants", {"code": "X01"})["id"]
     page.goto(f"{console}/tlx?participant_id={pid}&subroutine=2&pairs=1", wait_until="domcontentloaded")
     title = page.locator("#tlx-title")
 
@@ -157,7 +127,7 @@ def test_fill_six_scales_and_fifteen_pairs_and_submit(console: str, page: Any, a
     assert "raw TLX 39.2, weighted TLX 53.0" in page.locator("#tlx-score").inner_text()
     flow.shot(page, artifacts, "tlx04_thanks")
 
-    stored = _api(console, f"/tlx/responses?participant_id={pid}")
+    stored = api_request(console, f"/tlx/responses?participant_id={pid}")
     assert len(stored) == 1
     r = stored[0]
     assert r["ratings"] == RATINGS and r["subroutine"] == 2
@@ -172,7 +142,7 @@ def test_fill_six_scales_and_fifteen_pairs_and_submit(console: str, page: Any, a
     }
 
     # Results mode: the Fig. 4 chart, one bar per subroutine for each subscale.
-    _api(
+    api_request(
         console,
         "/tlx/responses",
         {"participant_id": pid, "subroutine": 3, "ratings": dict.fromkeys(RATINGS, 25)},
