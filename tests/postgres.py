@@ -23,6 +23,7 @@ import subprocess
 import tempfile
 import uuid
 from pathlib import Path
+from typing import NoReturn
 
 import pytest
 from sqlalchemy import create_engine, text
@@ -42,7 +43,7 @@ def required() -> bool:
     return os.environ.get(REQUIRE_ENV, "") == "1"
 
 
-def skip_or_fail(reason: str) -> None:
+def skip_or_fail(reason: str) -> NoReturn:
     if required():
         pytest.fail(f"{reason}; {REQUIRE_ENV}=1 requires the PostgreSQL cases to run", pytrace=False)
     pytest.skip(f"{reason} (install PostgreSQL, or set {URL_ENV})")

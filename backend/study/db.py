@@ -22,7 +22,18 @@ from alembic.config import Config
 from alembic.operations import Operations
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Index, MetaData, Table, create_engine, event, inspect, text
+from sqlalchemy import (
+    ForeignKeyConstraint,
+    Index,
+    MetaData,
+    PrimaryKeyConstraint,
+    Table,
+    UniqueConstraint,
+    create_engine,
+    event,
+    inspect,
+    text,
+)
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.orm import DeclarativeBase
 
@@ -31,7 +42,7 @@ log = logging.getLogger(__name__)
 # The modules whose import registers tables on Base.metadata (migrations and autogenerate
 # import them). Append a module here when it defines tables, and add a migration for them
 # (`make migration MSG="..."`). A listed module that does not exist yet is skipped.
-TABLE_MODULES: tuple[str, ...] = ("backend.study.store", "backend.study.sessions")
+TABLE_MODULES: tuple[str, ...] = ("backend.study.store", "backend.study.sessions", "backend.auth.accounts")
 
 # Constraint names are part of the schema a migration refers to: fixed by convention, the same
 # on SQLite and PostgreSQL (instead of each back end's own default names). "ix" is SQLAlchemy's
@@ -120,7 +131,7 @@ def migrate(engine: Engine) -> None:
         ctx = MigrationContext.configure(conn, opts={"target_metadata": Base.metadata})
         if not ctx.get_current_heads():
             existing = set(inspect(conn).get_table_names())
-            if existing & _baseline_tables(script):
+            if existing & {t.name for t in baseline_schema(script)[0]}:
                 _adopt(conn, ctx, script)
         command.upgrade(alembic_config(conn), "head")
 
@@ -153,10 +164,14 @@ def _migration_transaction(engine: Engine) -> Iterator[Connection]:
         conn.exec_driver_sql(f"PRAGMA busy_timeout={_SQLITE_MIGRATION_WAIT_MS}")
         try:
             conn.exec_driver_sql("BEGIN IMMEDIATE")
+            # (Violations already in an old file are its own business; new ones are a bug.)
+            before = set(conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall())
             yield conn
-            problems = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
-            if problems:
-                raise SchemaMismatchError(f"the migration would break foreign keys: {problems[:5]}")
+            broken = set(conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()) - before
+            if broken:
+                raise RuntimeError(
+                    f"the migration would break foreign keys (rolled back): {sorted(broken)[:5]}"
+                )
             conn.commit()
         except BaseException:
             conn.rollback()
@@ -171,14 +186,18 @@ def _migration_transaction(engine: Engine) -> Iterator[Connection]:
                 raise
 
 
-def _baseline_tables(script: ScriptDirectory) -> set[str]:
+def baseline_schema(script: ScriptDirectory | None = None) -> tuple[list[Table], list[Index]]:
+    """The tables and indexes the baseline revision creates, as SQLAlchemy objects (nothing is
+    executed: the baseline runs offline). Adoption checks a database against them; the tests
+    rebuild the old create_all's database from them."""
+    script = script or ScriptDirectory.from_config(alembic_config())
     # Offline (as_sql): the baseline's DDL is rendered into a buffer, never executed.
     offline = MigrationContext.configure(
         dialect_name="sqlite", opts={"as_sql": True, "output_buffer": io.StringIO()}
     )
     adoption = _Adoption(offline, {}, {})
     adoption.run_baseline(script)
-    return set(adoption.seen)
+    return list(adoption.tables.values()), adoption.indexes
 
 
 def _adopt(conn: Connection, ctx: MigrationContext, script: ScriptDirectory) -> None:
@@ -211,8 +230,11 @@ class _Adoption:
         self._ctx = ctx
         self._tables = tables
         self._indexes = indexes
-        self.seen: list[str] = []
+        # What the baseline asked for, in order (the tests rebuild the old create_all from it).
+        self.tables: dict[str, Table] = {}
+        self.indexes: list[Index] = []
         self.repairs: list[str] = []
+        self._passthrough = False
 
     def run_baseline(self, script: ScriptDirectory) -> None:
         baseline = script.get_revision(BASELINE_REVISION)
@@ -222,7 +244,10 @@ class _Adoption:
         create_table, create_index = impl.create_table, impl.create_index
 
         def on_create_table(table: Table, **kw: Any) -> None:
-            self.seen.append(table.name)
+            if self._passthrough:  # the copy _rebuild makes
+                create_table(table, **kw)
+                return
+            self.tables[table.name] = table
             if table.name in self._tables:
                 self._complete(table)
             else:
@@ -231,6 +256,7 @@ class _Adoption:
                 create_table(table, **kw)
 
         def on_create_index(index: Index, **kw: Any) -> None:
+            self.indexes.append(index)
             table = index.table
             if table is None or str(index.name) not in self._indexes.get(table.name, set()):
                 create_index(index, **kw)
@@ -263,6 +289,59 @@ class _Adoption:
             inline = self._ctx.dialect.name == "sqlite"
             Operations(self._ctx).add_column(table.name, column._copy(), inline_references=inline)
             self.repairs.append(f"added column {table.name}.{column.name}")
+        # Constraint names as NAMING_CONVENTION gives them, as in a database made by the
+        # migrations: later revisions may refer to them by name.
+        if self._ctx.dialect.name == "sqlite":
+            self._rebuild(table)
+        elif self._ctx.dialect.name == "postgresql":
+            self._rename_constraints(table)
+
+    def _rebuild(self, table: Table) -> None:
+        """SQLite cannot rename (or name) a constraint: the table is made again exactly as the
+        baseline defines it and its rows are copied over (Alembic's batch "move and copy", in the
+        migration's transaction with foreign keys off, checked before commit)."""
+        self._passthrough = True
+        try:
+            with Operations(self._ctx).batch_alter_table(table.name, recreate="always", copy_from=table):
+                pass
+        finally:
+            self._passthrough = False
+        # Its indexes went with the old table; the baseline's create_index calls make them again.
+        self._indexes[table.name] = set()
+
+    def _rename_constraints(self, table: Table) -> None:
+        conn = self._ctx.connection
+        assert conn is not None
+        insp = inspect(conn)
+        preparer = self._ctx.dialect.identifier_preparer
+        wanted: dict[tuple[str, ...], Any] = {}
+        for con in table.constraints:
+            if not isinstance(con, PrimaryKeyConstraint | UniqueConstraint | ForeignKeyConstraint):
+                continue
+            cols = tuple(c.name for c in con.columns)
+            if isinstance(con, PrimaryKeyConstraint):
+                wanted[("pk",)] = con
+            elif isinstance(con, UniqueConstraint):
+                wanted[("uq", *cols)] = con
+            elif isinstance(con, ForeignKeyConstraint):
+                wanted[("fk", con.elements[0].target_fullname.split(".")[0], *cols)] = con
+        found: list[tuple[tuple[str, ...], str | None]] = [
+            (("pk",), insp.get_pk_constraint(table.name).get("name"))
+        ]
+        found += [(("uq", *u["column_names"]), u["name"]) for u in insp.get_unique_constraints(table.name)]
+        found += [
+            (("fk", f["referred_table"], *f["constrained_columns"]), f["name"])
+            for f in insp.get_foreign_keys(table.name)
+        ]
+        for key, old in found:
+            target = wanted.get(key)
+            if target is None or old is None:
+                continue
+            new = preparer.format_constraint(target)  # quoted, truncated as CREATE would
+            if new is not None and preparer.quote(old) != new:
+                conn.exec_driver_sql(
+                    f"ALTER TABLE {preparer.format_table(table)} RENAME CONSTRAINT {preparer.quote(old)} TO {new}"
+                )
 
 
 def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:

@@ -16,10 +16,12 @@ def postgres_server() -> Iterator[postgres.PostgresServer]:
     try:
         server = postgres.start_server()
     except postgres.PostgresUnavailable as exc:
-        postgres.skip_or_fail(str(exc))
-        raise  # not reached: skip_or_fail raises
-    yield server
-    server.stop()
+        unavailable = str(exc)
+    else:
+        yield server
+        server.stop()
+        return
+    postgres.skip_or_fail(unavailable)  # skips, or fails when required (outside the except: no chained noise)
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
