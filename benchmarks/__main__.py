@@ -11,6 +11,7 @@ BENCHMARKS = (
     "benchmarks.bench_events",
     "benchmarks.bench_reaching",
     "benchmarks.bench_subroutines",
+    "benchmarks.bench_ingest",
 )
 
 

@@ -91,7 +91,12 @@ class Producer(threading.Thread):
         self.error: BaseException | None = None
         self.due_shift = 0  # unit k is due at (k + due_shift) / rate_hz
 
-    def deliver(self, k: int, t_s: float) -> None:
+    def make(self, k: int, t_s: float) -> Any:
+        """Unit ``k`` as the device hands it over (not timed)."""
+        raise NotImplementedError
+
+    def deliver(self, payload: Any) -> None:
+        """Append it (timed: what a device loop pays per unit)."""
         raise NotImplementedError
 
     def run(self) -> None:
@@ -108,8 +113,9 @@ class Producer(threading.Thread):
                     time.sleep(due - now)  # no spinning: it would starve the other threads of the GIL
                     continue
                 self.max_lateness_s = max(self.max_lateness_s, now - due)
+                payload = self.make(k, now)
                 t0 = time.perf_counter_ns()
-                self.deliver(k, now)
+                self.deliver(payload)
                 self.append_ns.append(time.perf_counter_ns() - t0)
                 k += 1
                 self.sent = k
@@ -124,8 +130,11 @@ class GazeProducer(Producer):
         super().__init__("soak-gaze", rate_hz, origin_s, duration_s)
         self.writer = writer
 
-    def deliver(self, k: int, t_s: float) -> None:
-        self.writer.append(gaze_row(k, t_s))
+    def make(self, k: int, t_s: float) -> tuple[Any, ...]:
+        return gaze_row(k, t_s)
+
+    def deliver(self, payload: tuple[Any, ...]) -> None:
+        self.writer.append(payload)
 
     @property
     def samples(self) -> int:
@@ -151,11 +160,12 @@ class EmgProducer(Producer):
         self.channels = tuple(channels)
         self.due_shift = 1  # a block is delivered once its last sample was acquired
 
-    def deliver(self, k: int, t_s: float) -> None:
+    def make(self, k: int, t_s: float) -> dict[str, Any]:
         # Block k holds samples k*block .. (k+1)*block-1; it is due when its last sample is.
-        self.writer.append_columns(
-            emg_block(k * self.block, self.block, 0.0, self.sample_rate_hz, self.channels)
-        )
+        return emg_block(k * self.block, self.block, 0.0, self.sample_rate_hz, self.channels)
+
+    def deliver(self, payload: dict[str, Any]) -> None:
+        self.writer.append_columns(payload)
 
     @property
     def samples(self) -> int:
