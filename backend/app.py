@@ -11,7 +11,19 @@ from fastapi import Depends, FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import auth, calibration, control, devices, emg, pages, participants, reaching, sim, tlx
+from backend.api import (
+    auth,
+    calibration,
+    control,
+    devices,
+    emg,
+    pages,
+    participants,
+    reaching,
+    sessions,
+    sim,
+    tlx,
+)
 from backend.api.security import authorize
 from backend.auth.bootstrap import ensure_first_admin
 from backend.config import Settings
@@ -26,6 +38,7 @@ from backend.errors import (
 )
 from backend.gaze.detection import warm_up
 from backend.runtime.reaching import ReachingService
+from backend.runtime.sessions import SessionService
 from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 
@@ -56,6 +69,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         app.state.reaching = reaching_service = ReachingService(
             store, settings.reaching, time_scale=settings.sim.time_scale
         )
+        app.state.sessions = session_service = SessionService(store, system, settings.data_dir)
         app.state.viser_port = None
         scene_server = None
         try:
@@ -75,6 +89,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
             yield
         finally:
             reaching_service.close()
+            session_service.close()
             system.close()
             if scene_server is not None:
                 scene_server.stop()
@@ -96,7 +111,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
 
     app.state.settings = settings
     # Every API route passes the one access policy (backend.api.security) before its handler.
-    for module in (auth, devices, participants, calibration, control, sim, reaching, tlx, emg):
+    for module in (auth, devices, participants, calibration, control, sim, reaching, sessions, tlx, emg):
         app.include_router(module.router, prefix="/api/v1", dependencies=[Depends(authorize)])
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=str(pages.FRONTEND_DIR / "static")), name="static")

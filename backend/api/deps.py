@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from backend.runtime.reaching import ReachingService
+from backend.runtime.sessions import SessionService
 from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 
@@ -26,6 +27,12 @@ def _reaching(request: Request) -> ReachingService:
     return service
 
 
+def _sessions(request: Request) -> SessionService:
+    service: SessionService = request.app.state.sessions
+    return service
+
+
+SessionsDep = Annotated[SessionService, Depends(_sessions)]
 ReachingDep = Annotated[ReachingService, Depends(_reaching)]
 SystemDep = Annotated[VergenceSystem, Depends(_system)]
 StoreDep = Annotated[Store, Depends(_store)]
