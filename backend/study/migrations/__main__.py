@@ -52,9 +52,17 @@ def main(argv: list[str]) -> int:
         if script is None:
             continue
         path = Path(script.path)
-        ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
-        if Path(ruff).exists():
-            subprocess.run([ruff, "check", "--fix", "--quiet", str(path)], check=False)
+        ruff = next(
+            (
+                r
+                for r in (str(Path(sys.executable).with_name("ruff")), shutil.which("ruff"))
+                if r and Path(r).exists()
+            ),
+            None,
+        )
+        if ruff is not None:
+            # Import order only: an empty revision keeps its (unused) op import for the hand-written ops.
+            subprocess.run([ruff, "check", "--fix", "--select", "I", "--quiet", str(path)], check=False)
             subprocess.run([ruff, "format", "--quiet", str(path)], check=False)
         sys.stdout.write(f"wrote {path}\n")
     if empty and all(empty):
