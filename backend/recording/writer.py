@@ -377,7 +377,7 @@ class Recording:
     @property
     def dropped(self) -> int:
         """Samples dropped because the queue was full (all streams)."""
-        return sum(w.dropped for w in self._streams.values())
+        return sum(w.dropped for w in list(self._streams.values()))
 
     @property
     def closed(self) -> bool:
@@ -391,7 +391,7 @@ class Recording:
             "dropped": self.dropped,
             "cycles": self._cycle_done,
             "fsyncs": self.fsyncs,
-            "streams": {name: w.stats() for name, w in self._streams.items()},
+            "streams": {name: w.stats() for name, w in list(self._streams.items())},
         }
 
     # -- producer side --------------------------------------------------------------------

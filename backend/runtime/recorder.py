@@ -9,7 +9,9 @@ Streams and where they come from:
   (live) or in ``tick`` from ``step_sim`` (simulated time), never by the control loop;
 - ``events``: the gaze cursor's events (moves, gripper toggles by wink, refusals, blinks,
   watchdog stops, arrivals), the system's own (control started/stopped, emergency stop)
-  and whatever ``record_event`` is given (the API).
+  and whatever ``record_event`` is given (the API). Rows are in arrival order, each at its
+  own time: a cursor event (polled every 10 ms) can follow an API event stamped up to
+  one poll interval later.
 
 Every hook only converts a sample to a row and enqueues it; disk I/O happens in the
 recording's writer thread. Times are session times: device ``t_s`` minus the device
