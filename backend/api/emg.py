@@ -44,6 +44,7 @@ class EmgImportOut(BaseModel):
     mvc: dict[str, float]
     runs: list[RunWindow]
     summary: dict[str, dict[str, float]]  # run -> muscle (and "global") -> mean normalised activity
+    session_id: int | None
 
     @classmethod
     def of(cls, r: EmgImportRecord) -> EmgImportOut:
@@ -60,6 +61,7 @@ class EmgImportOut(BaseModel):
             mvc=r.mvc,
             runs=[RunWindow(name=n, start_s=a, end_s=b) for n, a, b in r.runs],
             summary=r.summary,
+            session_id=r.session_id,
         )
 
 
@@ -141,6 +143,21 @@ async def add_import(
     channels: Annotated[
         str | None, Form(description="comma-separated signals to read from an EDF/BDF")
     ] = None,
+    session_id: Annotated[
+        int | None, Form(description="the session it belongs to (default: the participant's running one)")
+    ] = None,
+    sync_session_event_id: Annotated[
+        int | None,
+        Form(
+            description="a logged event of that session (e.g. kind 'sync') whose time is the sync's session time"
+        ),
+    ] = None,
+    mvc_file: Annotated[
+        UploadFile | None,
+        File(
+            description="a maximum voluntary contraction recording, same channels; default: the experiment maximum"
+        ),
+    ] = None,
 ) -> EmgImportOut:
     raw = await file.read(MAX_UPLOAD_BYTES + 1)
     if len(raw) > MAX_UPLOAD_BYTES:
@@ -155,6 +172,24 @@ async def add_import(
     else:
         picked = None if not channels else [c.strip() for c in channels.split(",") if c.strip()]
     recording = emg.read_emg(raw, name=name, channels=picked)
+    if sync_session_event_id is not None:
+        if sync_session_s is not None:
+            raise InputDataError("give the sync's session time or the session event, not both")
+        if session_id is None:
+            raise InputDataError("a sync event of a session needs that session: choose the session too")
+        events = store.sessions.list_events(session_id, limit=500)
+        hit = next((e for e in events.items if e.id == sync_session_event_id), None)
+        if hit is None:
+            raise InputDataError(
+                f"session {session_id} has no event {sync_session_event_id}: pick one of its events"
+            )
+        sync_session_s = hit.t_s
+    mvc_recording = None
+    if mvc_file is not None and mvc_file.filename:
+        mvc_raw = await mvc_file.read(MAX_UPLOAD_BYTES + 1)
+        if len(mvc_raw) > MAX_UPLOAD_BYTES:
+            raise InputDataError(f"the MVC file is larger than {MAX_UPLOAD_BYTES // (1024 * 1024)} MiB")
+        mvc_recording = emg.read_emg(mvc_raw, name=mvc_file.filename, channels=picked)
     if offset_s is not None or sync_session_s is not None:
         recording = emg.align(
             recording,
@@ -163,9 +198,9 @@ async def add_import(
             sync_recording_s=sync_recording_s,
             sync_session_s=sync_session_s,
         )
-    analysis = emg.analyse(recording, mapping=muscle_map, runs=windows)
+    analysis = emg.analyse(recording, mapping=muscle_map, runs=windows, mvc_recording=mvc_recording)
     record = store.add_emg_import(
-        sid, participant_id, analysis, source_name=name, n_samples=recording.n_samples
+        sid, participant_id, analysis, source_name=name, n_samples=recording.n_samples, session_id=session_id
     )
     return EmgImportOut.of(record)
 

@@ -39,6 +39,7 @@ class TlxIn(BaseModel):
     study_id: int | None = None
     reaching_run_id: int | None = None
     subroutine: int | None = None
+    session_id: int | None = None  # default: the participant's running session, if any
     # Values are checked by backend.study.tlx, whose sentences name the subscale.
     ratings: dict[str, Any]
     pairwise: list[list[Any]] | None = None
@@ -56,6 +57,7 @@ class TlxOut(BaseModel):
     weights: dict[str, int] | None
     raw: float
     weighted: float | None
+    session_id: int | None
 
     @classmethod
     def of(cls, r: TlxRecord) -> TlxOut:
@@ -72,6 +74,7 @@ class TlxOut(BaseModel):
             weights=weights,
             raw=r.raw,
             weighted=r.weighted,
+            session_id=r.session_id,
         )
 
 
@@ -133,6 +136,7 @@ def add_response(body: TlxIn, request: Request, store: StoreDep, who: PrincipalD
         response,
         reaching_run_id=body.reaching_run_id,
         subroutine=body.subroutine,
+        session_id=body.session_id,
     )
     if who.link is not None and (cookie := request.cookies.get(SESSION_COOKIE)):
         store.accounts.close_login(cookie)

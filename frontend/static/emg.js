@@ -17,6 +17,10 @@ const fileInfo = $("#file-info");
 const mapSelects = [...document.querySelectorAll(".emg-map select")];
 const runsBody = $("#runs-table tbody");
 const offsetInput = $("#offset");
+const mvcInput = $("#mvc-file");
+const sessionSelect = $("#emg-session");
+const syncSelect = $("#sync-event");
+const syncInFile = $("#sync-in-file");
 const uploadBtn = $("#upload");
 const uploadStatus = $("#upload-status");
 const progress = $("#upload-progress");
@@ -55,7 +59,47 @@ async function init() {
   addRunRow();
   await loadImports();
   await loadRunNames();
+  await loadSessions();
 }
+
+// ---- the session and its sync events ----
+async function loadSessions() {
+  const pid = participantSelect.value;
+  sessionSelect.replaceChildren(el("option", { value: "" }, "The running session, if any"));
+  if (!pid) return loadSyncEvents();
+  try {
+    const page = await api(`/sessions?participant_id=${pid}${studyId !== null ? `&study_id=${studyId}` : ""}&limit=500`);
+    for (const s of page.items.slice().reverse()) {
+      const label = `Session ${s.id}, ${fmtDate(s.started_at)}${s.status === "running" ? " (running)" : ""}`;
+      sessionSelect.append(el("option", { value: String(s.id) }, label));
+    }
+  } catch (err) {
+    showNotice(uploadError, "error", "The participant's sessions could not be loaded.", err.message);
+  }
+  await loadSyncEvents();
+}
+
+async function loadSyncEvents() {
+  const sid = sessionSelect.value;
+  syncSelect.replaceChildren(el("option", { value: "" }, "None: use the offset"));
+  if (sid) {
+    try {
+      const page = await api(`/sessions/${sid}/events?limit=500`);
+      for (const e of page.items) syncSelect.append(el("option", { value: String(e.id) }, `${e.kind} at ${fmt(e.t_s, 2)} s`));
+    } catch (err) {
+      showNotice(uploadError, "error", "The session's events could not be loaded.", err.message);
+    }
+  }
+  syncChanged();
+}
+
+function syncChanged() {
+  const bySync = Boolean(syncSelect.value);
+  $("#sync-file-field").hidden = !bySync;
+  $("#offset-field").hidden = bySync;
+}
+sessionSelect.addEventListener("change", loadSyncEvents);
+syncSelect.addEventListener("change", syncChanged);
 
 studySelect.addEventListener("change", async () => {
   studyId = Number(studySelect.value);
@@ -66,6 +110,7 @@ studySelect.addEventListener("change", async () => {
 participantSelect.addEventListener("change", async () => {
   selectedId = null;
   await loadImports();
+  await loadSessions();
 });
 
 // ---- the file's channels (CSV header or EDF/BDF header, read in the browser) ----
@@ -211,8 +256,11 @@ form.addEventListener("submit", async (ev) => {
   if (!Object.keys(mapping).length) return showNotice(uploadError, "error", "Map at least one muscle to a channel.", null);
   const runs = readRuns();
   if (typeof runs === "string") return showNotice(uploadError, "error", "Check the run windows.", runs);
-  const offset = offsetInput.value.trim();
+  const bySync = Boolean(syncSelect.value);
+  const offset = bySync ? "" : offsetInput.value.trim();
   if (offset !== "" && !Number.isFinite(Number(offset))) return showNotice(uploadError, "error", "The alignment offset must be a number of seconds.", null);
+  const syncText = syncInFile.value.trim();
+  if (bySync && !syncText) return showNotice(uploadError, "error", "Say where the sync is in the file.", "Type the EDF+ annotation's text (e.g. “sync”) or its time in seconds on the recording's clock.");
 
   const body = new FormData();
   body.append("file", file, file.name);
@@ -221,6 +269,13 @@ form.addEventListener("submit", async (ev) => {
   body.append("mapping", JSON.stringify(mapping));
   body.append("runs", JSON.stringify(runs));
   if (offset !== "" && Number(offset) !== 0) body.append("offset_s", offset);
+  if (sessionSelect.value) body.append("session_id", sessionSelect.value);
+  if (bySync) {
+    body.append("sync_session_event_id", syncSelect.value);
+    body.append(Number.isFinite(Number(syncText)) ? "sync_recording_s" : "sync_event", syncText);
+  }
+  const mvc = mvcInput.files?.[0];
+  if (mvc) body.append("mvc_file", mvc, mvc.name);
 
   uploadBtn.disabled = true;
   form.setAttribute("aria-busy", "true");

@@ -121,3 +121,74 @@ def test_bad_files_are_refused_with_the_readers_sentence_and_nothing_stored(clie
     assert r.status_code == 422 and "EDF" in r.json()["detail"]
     assert _post(client, 999, _csv()).status_code == 404
     assert client.get("/api/v1/emg/imports").json() == []
+
+
+def test_normalised_to_an_uploaded_mvc_recording(client: TestClient) -> None:
+    pid = _participant(client, "E03")
+    # The MVC recording: the same muscles contracting twice as hard as at the experiment's loudest.
+    t, sig = _signals(1.0, 5)
+    lines = ["t_s,EMG1,EMG2,EMG3"] + [
+        f"{t[i]:.4f},{2 * sig[0][i]:.5f},{2 * sig[1][i]:.5f},{2 * sig[2][i]:.5f}" for i in range(len(t))
+    ]
+    mvc = ("\n".join(lines) + "\n").encode()
+    r = client.post(
+        "/api/v1/emg/imports",
+        files={"file": ("p.csv", _csv()), "mvc_file": ("mvc.csv", mvc)},
+        data={
+            "participant_id": str(pid),
+            "mapping": json.dumps(MAPPING),
+            "runs": json.dumps(RUNS),
+            "offset_s": "10",
+        },
+    )
+    assert r.status_code == 201, r.text
+    out = r.json()
+    assert out["mvc_source"] == "mvc recording"
+    # Half of maximum effort: half the level the same file reaches normalised to its own maximum
+    # (within the few per cent by which the two envelopes' peak ripples differ).
+    own_max = _post(client, pid, _csv()).json()
+    assert out["summary"]["sub1"]["global"] / own_max["summary"]["sub1"]["global"] == pytest.approx(
+        0.5, rel=0.05
+    )
+    broken = client.post(
+        "/api/v1/emg/imports",
+        files={"file": ("p.csv", _csv()), "mvc_file": ("mvc.csv", b"t_s,EMG1\n0,oops\n")},
+        data={"participant_id": str(pid), "mapping": json.dumps(MAPPING), "offset_s": "10"},
+    )
+    assert broken.status_code == 422 and "mvc.csv" in broken.json()["detail"]
+    assert len(client.get(f"/api/v1/emg/imports?participant_id={pid}").json()) == 2
+
+
+def test_aligned_to_a_sync_event_logged_in_the_session(client: TestClient) -> None:
+    pid = _participant(client, "E04")
+    session = client.post("/api/v1/sessions", json={"participant_id": pid, "record": False}).json()
+    event = client.post(
+        f"/api/v1/sessions/{session['id']}/events", json={"kind": "sync", "detail": {}}
+    ).json()
+    t, sig = _signals(0.5, 1)
+    signals = [
+        edfio.EdfSignal(s, FS, label=f"EMG{i + 1}", physical_dimension="uV", physical_range=(-3, 3))
+        for i, s in enumerate(sig)
+    ]
+    raw = edfio.Edf(signals, annotations=[edfio.EdfAnnotation(1.0, None, "sync")]).to_bytes()
+    offset = event["t_s"] - 1.0  # the pulse is at 1 s in the file and at the event's time in the session
+    runs = [["sub1", offset + 0.5, offset + 3.5], ["sub2", offset + 4.5, offset + 7.5]]
+    r = _post(
+        client,
+        pid,
+        raw,
+        name="p.edf",
+        offset_s="",
+        runs=json.dumps(runs),
+        sync_event="sync",
+        session_id=str(session["id"]),
+        sync_session_event_id=str(event["id"]),
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["session_id"] == session["id"]
+    summary = r.json()["summary"]
+    assert summary["sub2"]["global"] / summary["sub1"]["global"] == pytest.approx(0.5, rel=0.03)
+    wrong = _post(
+        client, pid, raw, name="p.edf", offset_s="", sync_event="sync", sync_session_event_id=str(event["id"])
+    )
+    assert wrong.status_code == 422 and "session" in wrong.json()["detail"]

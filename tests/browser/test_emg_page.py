@@ -145,6 +145,29 @@ def test_upload_list_plot_refusal_and_comparison(console: str, page: Any, tmp_pa
     page.wait_for_function(
         "() => { const i = document.querySelector('#emg-plot'); return i.complete && i.naturalWidth > 0; }"
     )
+    # Aligned to a sync event logged in the participant's session, normalised to an MVC recording.
+    session = api_request(console, "/sessions", {"participant_id": pid, "record": False})
+    sync = api_request(console, f"/sessions/{session['id']}/events", {"kind": "sync", "detail": {}})
+    mvc = tmp_path / "m01_mvc.csv"
+    mvc.write_text(_csv(1.0, seed=4))
+    page.reload(wait_until="domcontentloaded")
+    page.get_by_label("Participant", exact=True).select_option(label="M01 (not calibrated)")
+    page.get_by_label("EMG file").set_input_files(str(good))
+    page.wait_for_function("() => document.querySelector('#file-info').textContent.includes('EMG1')")
+    page.get_by_label("MVC recording").set_input_files(str(mvc))
+    page.get_by_label("Session", exact=False).first.select_option(str(session["id"]))
+    page.get_by_label("Sync event of the session").select_option(str(sync["id"]))
+    assert page.locator("#offset-field").is_hidden()
+    page.get_by_label("The sync in the file").fill("0")
+    page.get_by_label("Run 1 name").fill("sub1")
+    page.get_by_label("Run 1 start (s)").fill(str(sync["t_s"]))
+    page.get_by_label("Run 1 end (s)").fill(str(sync["t_s"] + 3))
+    page.get_by_role("button", name="Upload and analyse").click()
+    page.locator("#upload-error .notice-ok").wait_for(timeout=30_000)
+    newest = max(api_request(console, f"/emg/imports?participant_id={pid}"), key=lambda r: r["id"])
+    assert (newest["session_id"], newest["mvc_source"]) == (session["id"], "mvc recording")
+    assert newest["runs"][0]["start_s"] == sync["t_s"]
+
     shot = flow.shot(page, tmp_path, "emg_page")
     print(f"screenshots: {shot.parent}")
     assert outside == [], f"the page tried to reach the internet: {outside}"
