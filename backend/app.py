@@ -10,6 +10,7 @@ from contextlib import asynccontextmanager
 from fastapi import Depends, FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import DataError
 
 from backend.api import (
     auth,
@@ -44,6 +45,10 @@ from backend.study.store import Store
 
 log = logging.getLogger(__name__)
 
+_UNSTORABLE = (
+    "a value in the request cannot be stored (an id or number too large, or a text with a NUL "
+    "character or longer than allowed): correct it and send it again; nothing was stored"
+)
 _STATUS = {
     NotFoundError: 404,
     ConflictError: 409,
@@ -108,6 +113,20 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
     async def _domain_error(_request: Request, exc: VergenceError) -> JSONResponse:
         status = next((code for cls, code in _STATUS.items() if isinstance(exc, cls)), 400)
         return JSONResponse({"detail": str(exc)}, status_code=status)
+
+    # Values the database itself refuses (an id beyond its integer range, a NUL character or an
+    # over-long text on PostgreSQL): the transaction is rolled back, so nothing was stored.
+    @app.exception_handler(DataError)
+    async def _data_error(_request: Request, exc: DataError) -> JSONResponse:
+        log.info("the database refused a value: %s", exc.orig)
+        return JSONResponse({"detail": _UNSTORABLE}, status_code=422)
+
+    @app.exception_handler(OverflowError)
+    async def _overflow(_request: Request, exc: OverflowError) -> JSONResponse:
+        if "SQLite INTEGER" not in str(exc):
+            log.error("overflow while handling a request", exc_info=exc)
+            return JSONResponse({"detail": "the server failed on a number: see its log"}, status_code=500)
+        return JSONResponse({"detail": _UNSTORABLE}, status_code=422)
 
     app.state.settings = settings
     # Every API route passes the one access policy (backend.api.security) before its handler.
