@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     from backend.gaze import cli as gaze_cli
 
     gaze_cli.register(sub)
+    from backend.auth import cli as users_cli
+
+    users_cli.register(sub)
     return parser
 
 
