@@ -2,7 +2,7 @@
 
 Nothing holds the whole archive: :class:`zipfile.ZipFile` writes to a write-only sink that
 is drained after every write (entries then carry data descriptors; ZIP64 where needed), and
-each recorded stream is read one record batch at a time (``backend.export._recording``),
+each recorded stream is read one record batch at a time (``backend.recording.iter_batches``),
 regrouped into pieces of at most :data:`CSV_PIECE_ROWS` rows for CSV and
 :data:`ROW_GROUP_ROWS` rows (one Parquet row group) for Parquet. Memory is bounded by one
 such piece per CSV worker plus one row group, whatever the session's length.
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime as dt
 import importlib.metadata
+import itertools
 import json
 import logging
 import math
@@ -39,7 +40,7 @@ import pyarrow.parquet as pq
 
 from backend.errors import InputDataError, NotFoundError
 from backend.export import layout
-from backend.export._recording import SUFFIX, StreamReader, UnreadableStream, list_streams
+from backend.recording import BatchIterator, iter_batches, list_streams
 from backend.study.sessions import MAX_PAGE, SessionRecord
 from backend.study.store import EmgImportRecord, Participant, Store, Study, TlxRecord
 
@@ -691,7 +692,7 @@ class _ArchiveWriter:
         recording["missing_streams"] = missing
         if len(names) < len(found):
             recording["skipped_files"] = {
-                f"{n}{SUFFIX}": "not a stream name (letters, digits, underscores): not exported"
+                found[n].name: "not a stream name (letters, digits, underscores): not exported"
                 for n in found
                 if n not in names
             }
@@ -700,35 +701,39 @@ class _ArchiveWriter:
                 f"stream files not found (named in the recording's summary): {', '.join(missing)}"
             )
         for name in names:
-            streams[name] = yield from self._stream(code, s, name, folder / f"{name}{SUFFIX}")
+            streams[name] = yield from self._stream(code, s, name, found[name])
         return recording, streams
 
     def _stream(
         self, code: str, s: SessionRecord, name: str, path: Path
     ) -> Generator[bytes, None, dict[str, Any]]:
         source = f"{s.recording_dir}/{path.name}"
-        info: dict[str, Any] = {"modality": layout.modality(name), "source": source}
+        info: dict[str, Any] = {"source": source}
         try:
-            first = StreamReader(path)
-        except UnreadableStream as exc:
-            info.update(rows=0, truncated=True, files=[], note=f"not exported: {exc}")
+            first = iter_batches(path)
+        except (InputDataError, NotFoundError) as exc:
+            info.update(modality=layout.modality(name), rows=0, truncated=True, files=[])
+            info["note"] = f"not exported: {exc}"
             return info
         schema, meta = first.schema, first.metadata
-        time_col = "t_s" if "t_s" in schema.names else schema.names[0] if schema.names else None
+        kind = meta.get("kind") if isinstance(meta.get("kind"), str) else None
+        info["modality"] = layout.modality(name, kind)
+        time_col = schema.names[0]  # t_s: the reader checks it
         span: list[float] = []
         files: list[str] = []
         omitted: list[str] = []
 
         def observe(tables: Iterator[pa.Table]) -> Iterator[pa.Table]:
             for t in tables:
-                if time_col is not None and t.num_rows:
+                if t.num_rows:
                     col = t.column(time_col)
                     span[:] = [span[0] if span else col[0].as_py(), col[-1].as_py()]
                 yield t
 
         for i, fmt in enumerate(self.formats):
-            reader = first if i == 0 else StreamReader(path, max_batches=first.n_batches)
-            rel = layout.stream_file(code, s.id, name, fmt)
+            # Later passes read exactly the batches the first one did (the file may still grow).
+            reader: Iterable[pa.RecordBatch] = first if i == 0 else _first_batches(path, first.batches)
+            rel = layout.stream_file(code, s.id, name, fmt, kind)
             files.append(rel)
             if fmt == "csv":
                 columns = _csv_columns(schema)
@@ -749,8 +754,8 @@ class _ArchiveWriter:
         note = None
         if first.truncated:
             note = (
-                f"the recording ends in an incomplete message ({first.error}): exported the "
-                f"{first.n_rows} rows before it"
+                f"the recording ends in an incomplete message ({first.problem}): exported the "
+                f"{first.rows} rows before it"
             )
             if s.status == "running":
                 note += " (the session was still running)"
@@ -759,7 +764,7 @@ class _ArchiveWriter:
             "SamplingFrequency": meta.get("rate_hz"),
             "StartTime": span[0] if span else None,
             "EndTime": span[1] if span else None,
-            "RowCount": first.n_rows,
+            "RowCount": first.rows,
             "TimeColumn": time_col,
             "Columns": schema.names,
             "Units": meta.get("units", {}),
@@ -775,13 +780,10 @@ class _ArchiveWriter:
         }
         if omitted:
             sidecar["CsvOmittedColumns"] = omitted
-        self.zs.add(self._path(layout.stream_file(code, s.id, name, "json")), _json(sidecar))
+        sidecar_name = layout.stream_file(code, s.id, name, "json", kind)
+        self.zs.add(self._path(sidecar_name), _json(sidecar))
         yield from self.zs.chunks()
-        info.update(
-            rows=first.n_rows,
-            truncated=first.truncated,
-            files=[*files, layout.stream_file(code, s.id, name, "json")],
-        )
+        info.update(rows=first.rows, truncated=first.truncated, files=[*files, sidecar_name])
         if note:
             info["note"] = note
         return info
@@ -868,6 +870,14 @@ class _ArchiveWriter:
         }
         self.zs.add(self._path(layout.envelope_file(code, session_id, imp.id, "json")), _json(sidecar))
         yield from self.zs.chunks()
+
+
+def _first_batches(path: Path, n: int) -> Iterator[pa.RecordBatch]:
+    it: BatchIterator = iter_batches(path)
+    try:
+        yield from itertools.islice(it, n)
+    finally:
+        it.close()
 
 
 def _expected_streams(summary: dict[str, Any] | None) -> list[str]:

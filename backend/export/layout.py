@@ -60,8 +60,9 @@ def ses_label(session_id: int) -> str:
     return f"ses-{session_id}"
 
 
-def modality(stream: str) -> str:
-    return MODALITIES.get(stream, OTHER_MODALITY)
+def modality(stream: str, kind: str | None = None) -> str:
+    """The folder of a stream: by its kind (the recording's standard stream it is), else its name."""
+    return MODALITIES.get(kind or stream, MODALITIES.get(stream, OTHER_MODALITY))
 
 
 def participant_file(code: str, suffix: str, ext: str) -> str:
@@ -76,8 +77,9 @@ def session_file(code: str, session_id: int, suffix: str, ext: str) -> str:
     return f"{session_dir(code, session_id)}/sub-{code}_ses-{session_id}_{suffix}.{ext}"
 
 
-def stream_file(code: str, session_id: int, stream: str, ext: str) -> str:
-    return f"{session_dir(code, session_id)}/{modality(stream)}/sub-{code}_ses-{session_id}_{stream}.{ext}"
+def stream_file(code: str, session_id: int, stream: str, ext: str, kind: str | None = None) -> str:
+    folder = modality(stream, kind)
+    return f"{session_dir(code, session_id)}/{folder}/sub-{code}_ses-{session_id}_{stream}.{ext}"
 
 
 def envelope_file(code: str, session_id: int | None, import_id: int, ext: str) -> str:
@@ -307,8 +309,9 @@ CONVENTIONS: tuple[str, ...] = (
     "A study export is vergence-study-<study>/ with every session of the study; a session export is "
     "vergence-study-<study>-ses-<session>/ with the same layout holding that one session.",
     "<code> is the participant's pseudonymous code; <session> and <import> are Vergence's ids; "
-    "<stream> is the recording's stream name (letters, digits, underscores); <modality> is eyetrack (gaze_binocular, gaze_3d, "
-    "plane_gaze), motion (robot_state), emg (emg), beh (events) or misc (any other stream).",
+    "<stream> is the recording's stream name (letters, digits, underscores); <modality> follows the "
+    "stream's kind (the standard stream it is, from its metadata; else its name): eyetrack (gaze_binocular, "
+    "gaze_3d, plane_gaze), motion (robot_state), emg (emg), beh (events) or misc (any other stream).",
     "Formats: ?formats=csv,parquet (the default) picks which data files a stream or EMG import gets; "
     "TSV and JSON files are always there.",
     "Times: t_s and onset are seconds since the session started (the recordings' clock); "

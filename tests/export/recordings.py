@@ -1,14 +1,14 @@
-"""Synthetic recordings in the fixed recording format, and a study database to export.
+"""Synthetic recordings in the recording format, and a study database to export.
 
-One Arrow IPC streaming-format file per stream, ``<recording_dir>/<stream>.arrows``, ``t_s``
-(float64, seconds since the session started) first, schema metadata ``b"vergence"`` holding
-JSON {"stream", "rate_hz", "clock", "units", "description", "device"}.
+One Arrow IPC streaming-format file per stream, ``<recording_dir>/<stream>.arrows``, with the
+standard streams' schemas of ``backend.recording.streams`` (``t_s`` first, the ``vergence``
+metadata); written message by message with ``pyarrow.ipc.new_stream`` so that a test can
+leave out the end-of-stream marker or tear the last message as a crash would.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,33 +17,101 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
+from backend.recording import STREAMS
+from backend.recording.streams import CLOCK
 from backend.study import emg as emg_analysis
 from backend.study import tlx
 from backend.study.sessions import SessionRecord
 from backend.study.store import Store
 
-CLOCK = "session clock: seconds since the session started (monotonic)"
+MUSCLES = ("deltoid", "biceps", "triceps")
 
 
-def stream_schema(
-    stream: str, fields: list[tuple[str, pa.DataType, str, str]], rate_hz: float | None, device: Any
+def custom_schema(
+    stream: str, fields: list[tuple[str, pa.DataType, str, str]], rate_hz: float | None
 ) -> pa.Schema:
+    """A stream that is none of the standard ones (t_s first, the metadata, no ``kind``)."""
     meta = {
         "stream": stream,
         "rate_hz": rate_hz,
         "clock": CLOCK,
         "units": {name: unit for name, _, unit, _ in fields},
         "description": {name: text for name, _, _, text in fields},
-        "device": device,
+        "device": "a thermometer",
     }
     return pa.schema([(name, typ) for name, typ, _, _ in fields], metadata={b"vergence": json.dumps(meta)})
+
+
+def schema_of(stream: str) -> pa.Schema:
+    """The schemas the tests record, by stream name."""
+    specs: dict[str, Any] = {
+        "gaze_binocular": lambda: STREAMS["gaze_binocular"].schema(
+            rate_hz=STREAMS["gaze_binocular"].rate_hz, device="eye cameras (sim)"
+        ),
+        "gaze_3d": lambda: STREAMS["gaze_3d"].schema(
+            rate_hz=STREAMS["gaze_3d"].rate_hz, device="GP calibration 1"
+        ),
+        "plane_gaze": lambda: STREAMS["plane_gaze"].schema(
+            rate_hz=STREAMS["plane_gaze"].rate_hz, device="EyeX (sim)"
+        ),
+        "robot_state": lambda: STREAMS["robot_state"].schema(
+            rate_hz=100.0, joints=3, device="WidowX 250 s (sim)"
+        ),
+        "events": lambda: STREAMS["events"].schema(),
+        "emg": lambda: STREAMS["emg"].schema(rate_hz=2000.0, channels=list(MUSCLES), device="amplifier"),
+        # A second EMG stream, named otherwise: its kind puts it in emg/.
+        "emg_forearm": lambda: STREAMS["emg"].schema(
+            stream="emg_forearm", rate_hz=1000.0, channels=["flexor"], unit="uV", device="amplifier 2"
+        ),
+        "thermal_camera": lambda: custom_schema(
+            "thermal_camera",
+            [
+                ("t_s", pa.float64(), "s", "session clock"),
+                ("temp_c", pa.float64(), "degC", "room temperature"),
+            ],
+            1.0,
+        ),
+    }
+    schema: pa.Schema = specs[stream]()
+    return schema
+
+
+def rate_of(schema: pa.Schema) -> float:
+    rate = json.loads(schema.metadata[b"vergence"])["rate_hz"]
+    return 4.0 if rate is None else float(rate)
+
+
+def synth(schema: pa.Schema, n: int, seed: int = 0) -> pa.Table:
+    """``n`` rows for ``schema``: t_s at the stream's rate, noisy floats (positions NaN where not
+    valid), flags, and text with quotes, commas and tabs."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate_of(schema)
+    cols: dict[str, Any] = {}
+    valid = rng.random(n) > 0.05
+    for f in schema:
+        if f.name == "t_s":
+            cols[f.name] = t
+        elif pa.types.is_boolean(f.type):
+            cols[f.name] = valid if f.name.endswith("valid") else rng.random(n) > 0.5
+        elif pa.types.is_float32(f.type):
+            cols[f.name] = (rng.standard_normal(n) * 0.04).astype(np.float32)
+        elif pa.types.is_floating(f.type):
+            x = 300 + 50 * np.sin(t / 3) + rng.normal(0, 0.7, n)
+            if f.name.endswith(("_x_px", "_y_px")):
+                x[~valid] = np.nan
+            cols[f.name] = x
+        elif f.name == "detail":
+            cols[f.name] = [json.dumps({"i": i, "why": "a\tb"}) for i in range(n)]
+        else:
+            cols[f.name] = [["open", 'say "closed", please', "moving\tfast", ""][i % 4] for i in range(n)]
+    return pa.table(cols).cast(schema)
 
 
 def write_stream(
     path: Path, schema: pa.Schema, table: pa.Table, batch_rows: int, *, close: bool = True
 ) -> None:
     """Write ``table`` as the recorder would: one message per ``batch_rows`` rows; ``close``
-    writes the end-of-stream marker (a crashed recorder never does)."""
+    writes the end-of-stream marker (a crashed or still running recorder has not)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with pa.OSFile(str(path), "wb") as sink:
         writer = ipc.new_stream(sink, schema)
@@ -59,139 +127,37 @@ def tear(path: Path, n_bytes: int) -> None:
     path.write_bytes(data[: len(data) - n_bytes])
 
 
-# -- the streams -------------------------------------------------------------------------------
-GAZE_FIELDS: list[tuple[str, pa.DataType, str, str]] = [
-    ("t_s", pa.float64(), "s", "seconds since the session started"),
-    *(
-        item
-        for eye in ("left", "right")
-        for item in (
-            (f"{eye}_x_px", pa.float64(), "px", f"{eye} pupil centre, x in the eye camera image"),
-            (f"{eye}_y_px", pa.float64(), "px", f"{eye} pupil centre, y in the eye camera image"),
-            (f"{eye}_pupil_mm", pa.float32(), "mm", f"{eye} pupil diameter"),
-            (f"{eye}_valid", pa.bool_(), "", f"true when the {eye} eye was tracked"),
-        )
-    ),
-]
-GAZE3D_FIELDS = (
-    [("t_s", pa.float64(), "s", "seconds since the session started")]
-    + [
-        (f"{k}_cm", pa.float64(), "cm", f"{k} of the 3-D gaze point in the workspace frame")
-        for k in ("x", "y", "z")
-    ]
-    + [(f"sd_{k}_cm", pa.float64(), "cm", f"predictive sd of {k}") for k in ("x", "y", "z")]
-)
-MUSCLES = ("deltoid", "biceps", "triceps")
-EMG_FIELDS = [("t_s", pa.float64(), "s", "seconds since the session started")] + [
-    (m, pa.float32(), "V", f"{m} surface EMG, raw") for m in MUSCLES
-]
-EVENT_FIELDS = [
-    ("t_s", pa.float64(), "s", "seconds since the session started"),
-    ("kind", pa.string(), "", "what happened"),
-    ("detail", pa.string(), "", "JSON detail"),
-]
-ROBOT_FIELDS = (
-    [("t_s", pa.float64(), "s", "seconds since the session started")]
-    + [(f"ee_{k}_m", pa.float64(), "m", f"end-effector {k} in the base frame") for k in ("x", "y", "z")]
-    + [("gripper_open", pa.bool_(), "", "true when the gripper is open")]
-)
+# Rows of each stream in a 4 s session, and the rows per message (a recorder flushing every 40 ms
+# writes ~5 gaze rows a message; some messages here are small, some large).
+SESSION_ROWS = {
+    "gaze_binocular": (480, 5),
+    "gaze_3d": (480, 48),
+    "plane_gaze": (240, 60),
+    "robot_state": (400, 100),
+    "events": (6, 2),
+    "emg": (8000, 80),
+    "emg_forearm": (4000, 1000),
+    "thermal_camera": (4, 1),
+}
+KINDS_MODALITY = {
+    "gaze_binocular": "eyetrack",
+    "gaze_3d": "eyetrack",
+    "plane_gaze": "eyetrack",
+    "robot_state": "motion",
+    "events": "beh",
+    "emg": "emg",
+    "emg_forearm": "emg",
+    "thermal_camera": "misc",
+}
 
 
-def gaze_table(n: int, rate_hz: float = 120.0, seed: int = 0) -> pa.Table:
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) / rate_hz
-    cols: dict[str, Any] = {"t_s": t}
-    for i, eye in enumerate(("left", "right")):
-        valid = rng.random(n) > 0.03
-        x = 320 + 80 * np.sin(t / 2 + i) + rng.normal(0, 0.7, n)
-        y = 240 + 60 * np.cos(t / 3 + i) + rng.normal(0, 0.7, n)
-        x[~valid] = np.nan
-        y[~valid] = np.nan
-        cols[f"{eye}_x_px"] = x
-        cols[f"{eye}_y_px"] = y
-        cols[f"{eye}_pupil_mm"] = (3.5 + 0.3 * rng.standard_normal(n)).astype(np.float32)
-        cols[f"{eye}_valid"] = valid
-    return pa.table(cols)
-
-
-def emg_table(n: int, rate_hz: float = 2000.0, seed: int = 1) -> pa.Table:
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) / rate_hz
-    burst = 1 + 4 * (np.sin(t / 5) > 0.6)
-    cols: dict[str, Any] = {"t_s": t}
-    for k, m in enumerate(MUSCLES):
-        cols[m] = (rng.standard_normal(n) * 40e-6 * burst * (1 + 0.2 * k)).astype(np.float32)
-    return pa.table(cols)
-
-
-def gaze3d_table(n: int, rate_hz: float = 60.0, seed: int = 2) -> pa.Table:
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) / rate_hz
-    cols: dict[str, Any] = {"t_s": t}
-    for k in ("x", "y", "z"):
-        cols[f"{k}_cm"] = 20 * np.sin(t / 4) + rng.normal(0, 0.5, n)
-    for k in ("x", "y", "z"):
-        cols[f"sd_{k}_cm"] = np.abs(rng.normal(0.8, 0.2, n))
-    return pa.table(cols)
-
-
-def events_table(times: list[float]) -> pa.Table:
-    return pa.table(
-        {
-            "t_s": times,
-            "kind": [f'wink, "{i}"' if i % 2 else "fixation\tstart" for i in range(len(times))],
-            "detail": [json.dumps({"i": i, "eye": "left"}) for i in range(len(times))],
-        }
-    )
-
-
-def robot_table(n: int, rate_hz: float = 100.0) -> pa.Table:
-    t = np.arange(n) / rate_hz
-    return pa.table(
-        {
-            "t_s": t,
-            "ee_x_m": 0.3 + 0.05 * np.sin(t),
-            "ee_y_m": 0.1 * np.cos(t),
-            "ee_z_m": np.full(n, 0.2),
-            "gripper_open": (np.arange(n) // 50) % 2 == 0,
-        }
-    )
-
-
-GAZE_DEVICE = {"name": "eyetracker", "kind": "binocular eye cameras", "model": "sim"}
-
-
-def record_session(folder: Path, *, seconds: float = 4.0) -> dict[str, pa.Table]:
+def record_session(folder: Path) -> dict[str, pa.Table]:
     """The streams of a short session in ``folder``; returns what was written, by stream."""
-    tables = {
-        "gaze_binocular": gaze_table(int(seconds * 120)),
-        "gaze_3d": gaze3d_table(int(seconds * 60)),
-        "emg": emg_table(int(seconds * 2000)),
-        "events": events_table([0.5, 1.25, 2.0, 3.5]),
-        "robot_state": robot_table(int(seconds * 100)),
-        "thermal_camera": pa.table({"t_s": [0.0, 1.0], "temp_c": [21.5, 21.75]}),
-    }
-    specs: dict[str, tuple[list[tuple[str, pa.DataType, str, str]], float | None, Any, int]] = {
-        "gaze_binocular": (GAZE_FIELDS, 120.0, GAZE_DEVICE, 120),
-        "gaze_3d": (GAZE3D_FIELDS, 60.0, {"name": "gaze model"}, 60),
-        "emg": (EMG_FIELDS, 2000.0, {"name": "emg amplifier", "channels": list(MUSCLES)}, 2000),
-        "events": (EVENT_FIELDS, None, None, 2),
-        "robot_state": (ROBOT_FIELDS, 100.0, {"name": "arm", "kind": "WidowX 250 s (sim)"}, 100),
-        "thermal_camera": (
-            [
-                ("t_s", pa.float64(), "s", "session clock"),
-                ("temp_c", pa.float64(), "degC", "room temperature"),
-            ],
-            1.0,
-            "thermometer",
-            1,
-        ),
-    }
-    for name, table in tables.items():
-        fields, rate, device, batch = specs[name]
-        schema = stream_schema(name, fields, rate, device)
-        write_stream(folder / f"{name}.arrows", schema, table, batch)
-        tables[name] = table.cast(schema)
+    tables = {}
+    for k, (name, (rows, batch)) in enumerate(SESSION_ROWS.items()):
+        schema = schema_of(name)
+        tables[name] = synth(schema, rows, seed=k)
+        write_stream(folder / f"{name}.arrows", schema, tables[name], batch)
     return tables
 
 
@@ -247,7 +213,11 @@ def build_study(data_dir: Path, *, end: bool = True) -> Fixture:
         study.id, p.id, emg_import_analysis(), source_name="mvc.csv", n_samples=12000
     )
     s = store.sessions.start_session(
-        study.id, p.id, operator="ana", notes="first visit\tpilot", devices=[GAZE_DEVICE, {"name": "arm"}]
+        study.id,
+        p.id,
+        operator="ana",
+        notes="first visit\tpilot",
+        devices=[{"name": "eye cameras", "kind": "gaze"}, {"name": "arm"}],
     )
     assert s.recording_dir is not None
     tables = record_session(data_dir / s.recording_dir)
@@ -276,7 +246,3 @@ def build_study(data_dir: Path, *, end: bool = True) -> Fixture:
     return Fixture(
         store, data_dir, study.id, p.id, p.code, s, tables, [other], loose.id, loose_emg.id, session_emg.id
     )
-
-
-def batches_of(table: pa.Table, n: int) -> Iterator[pa.RecordBatch]:
-    yield from table.to_batches(max_chunksize=n)

@@ -24,13 +24,11 @@ from backend.export import layout
 from backend.export.archive import parse_formats, session_archive, study_archive
 from tests.export.conftest import unzip
 from tests.export.recordings import (
-    EMG_FIELDS,
-    GAZE_FIELDS,
+    KINDS_MODALITY,
     Fixture,
     build_study,
-    emg_table,
-    gaze_table,
-    stream_schema,
+    schema_of,
+    synth,
     tear,
     write_stream,
 )
@@ -38,6 +36,12 @@ from tests.export.recordings import (
 
 def _ses(fx: Fixture, suffix: str, ext: str) -> str:
     return layout.session_file(fx.code, fx.session.id, suffix, ext)
+
+
+def _file(fx: Fixture, stream: str, ext: str) -> str:
+    """Where the archive holds a stream of the fixture (its folder by the stream's kind)."""
+    name = layout.stream_file(fx.code, fx.session.id, stream, ext)
+    return name.replace(f"/{layout.modality(stream)}/", f"/{KINDS_MODALITY[stream]}/")
 
 
 def _json(files: dict[str, bytes], name: str) -> Any:
@@ -120,11 +124,9 @@ def test_a_session_export_holds_that_session_only(fx: Fixture) -> None:
 def test_csv_and_parquet_of_every_stream_equal_the_recording_exactly(fx: Fixture) -> None:
     files = unzip(session_archive(fx.store, fx.data_dir, fx.session.id))
     for stream, want in fx.tables.items():
-        got_csv = _read_csv(files[layout.stream_file(fx.code, fx.session.id, stream, "csv")], want.schema)
+        got_csv = _read_csv(files[_file(fx, stream, "csv")], want.schema)
         _assert_same_rows(got_csv, want)
-        got_pq = pq.read_table(
-            io.BytesIO(files[layout.stream_file(fx.code, fx.session.id, stream, "parquet")])
-        )
+        got_pq = pq.read_table(io.BytesIO(files[_file(fx, stream, "parquet")]))
         _assert_same_rows(got_pq, want)
         # The Parquet file keeps the recorded types and the stream's metadata.
         assert got_pq.schema.equals(want.schema, check_metadata=False)
@@ -137,7 +139,7 @@ def test_stream_sidecars_carry_rate_units_descriptions_and_device_from_the_recor
     files = unzip(session_archive(fx.store, fx.data_dir, fx.session.id))
     for stream, table in fx.tables.items():
         meta = json.loads(table.schema.metadata[b"vergence"])
-        side = _json(files, layout.stream_file(fx.code, fx.session.id, stream, "json"))
+        side = _json(files, _file(fx, stream, "json"))
         assert side["Stream"] == stream
         assert side["SamplingFrequency"] == meta["rate_hz"]
         assert side["Units"] == meta["units"] and side["Descriptions"] == meta["description"]
@@ -146,16 +148,17 @@ def test_stream_sidecars_carry_rate_units_descriptions_and_device_from_the_recor
         assert side["RowCount"] == table.num_rows and side["Truncated"] is False
         t = table.column("t_s").to_numpy()
         assert side["StartTime"] == t[0] and side["EndTime"] == t[-1]
-        assert side["Files"] == [
-            layout.stream_file(fx.code, fx.session.id, stream, e) for e in ("csv", "parquet")
-        ]
+        assert side["Files"] == [_file(fx, stream, e) for e in ("csv", "parquet")]
         assert side["DataTypes"]["t_s"] == "double"
-    gaze = _json(files, layout.stream_file(fx.code, fx.session.id, "gaze_binocular", "json"))
+    gaze = _json(files, _file(fx, "gaze_binocular", "json"))
     assert gaze["SamplingFrequency"] == 120.0 and gaze["Units"]["left_x_px"] == "px"
-    assert gaze["DataTypes"]["left_valid"] == "bool" and gaze["DataTypes"]["left_pupil_mm"] == "float"
+    assert gaze["DataTypes"]["left_valid"] == "bool" and gaze["DataTypes"]["left_diameter_px"] == "double"
+    emg = _json(files, _file(fx, "emg_forearm", "json"))
+    assert emg["SamplingFrequency"] == 1000.0 and emg["Units"]["flexor"] == "uV"
+    assert emg["DataTypes"]["flexor"] == "float" and emg["Device"] == "amplifier 2"
     session = _json(files, _ses(fx, "session", "json"))
     assert session["streams"]["emg"]["rows"] == fx.tables["emg"].num_rows
-    assert session["streams"]["thermal_camera"]["modality"] == "misc"
+    assert {k: v["modality"] for k, v in session["streams"].items()} == KINDS_MODALITY
 
 
 def test_formats_choose_the_data_files(fx: Fixture) -> None:
@@ -256,8 +259,8 @@ def test_session_json_and_calibration_describe_the_session(fx: Fixture) -> None:
 def test_a_torn_last_message_exports_the_complete_prefix_and_says_so(fx: Fixture) -> None:
     assert fx.session.recording_dir is not None
     path = fx.data_dir / fx.session.recording_dir / "gaze_binocular.arrows"
-    table = gaze_table(1000, seed=5)
-    schema = stream_schema("gaze_binocular", GAZE_FIELDS, 120.0, None)
+    schema = schema_of("gaze_binocular")
+    table = synth(schema, 1000, seed=5)
     write_stream(path, schema, table, 100, close=False)  # a crash: no end-of-stream marker ...
     tear(path, 200)  # ... and the last message half written
     files = unzip(session_archive(fx.store, fx.data_dir, fx.session.id))
@@ -323,8 +326,8 @@ def test_a_running_session_is_exported_with_its_data_so_far(tmp_path: Path) -> N
     fx = build_study(tmp_path, end=False)
     assert fx.session.status == "running" and fx.session.recording_dir is not None
     path = fx.data_dir / fx.session.recording_dir / "emg.arrows"
-    table = emg_table(10_000)
-    schema = stream_schema("emg", EMG_FIELDS, 2000.0, None)
+    schema = schema_of("emg")
+    table = synth(schema, 10_000)
     write_stream(path, schema, table, 2000, close=False)  # the recorder is still writing
     files = unzip(session_archive(fx.store, fx.data_dir, fx.session.id))
     s = _json(files, _ses(fx, "session", "json"))
@@ -360,8 +363,8 @@ def test_the_archive_streams_with_memory_bounded_far_below_the_stream(
     for p in folder.iterdir():
         p.unlink()
     n = 2_000_000  # 40 MB of Arrow data, ~110 MB of CSV
-    schema = stream_schema("emg", EMG_FIELDS, 2000.0, None)
-    big = emg_table(n)
+    schema = schema_of("emg")
+    big = synth(schema, n)
     write_stream(folder / "emg.arrows", schema, big, 2000)
     del big
     bound = 12 * 2**20
