@@ -1,16 +1,23 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Query, Response, status
 
 from backend.api.deps import StoreDep
 from backend.api.schemas import CalibrationSummaryOut, ParticipantIn, ParticipantOut
+from backend.study.sessions import MAX_PAGE
 
 router = APIRouter(tags=["participants"])
 
 
-@router.get("/participants", response_model=list[ParticipantOut])
-def list_participants(store: StoreDep) -> list[ParticipantOut]:
-    return [ParticipantOut.of(p) for p in store.list_participants()]
+@router.get("/participants", response_model=list[ParticipantOut], summary="Participants, a page at a time")
+def list_participants(
+    store: StoreDep,
+    response: Response,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(MAX_PAGE, ge=1, le=MAX_PAGE),
+) -> list[ParticipantOut]:
+    response.headers["X-Total-Count"] = str(store.count_participants())
+    return [ParticipantOut.of(p) for p in store.list_participants(offset, limit)]
 
 
 @router.post("/participants", response_model=ParticipantOut, status_code=status.HTTP_201_CREATED)

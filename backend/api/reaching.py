@@ -5,11 +5,12 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel, Field
 
 from backend.api.deps import ReachingDep, StoreDep
 from backend.runtime.reaching import ReachingState
+from backend.study.sessions import MAX_PAGE
 from backend.study.store import ReachingRunRecord, Study
 
 router = APIRouter(tags=["reaching"])
@@ -180,10 +181,16 @@ def _state_out(service: Any, state: ReachingState | None, selections: list[Any])
     )
 
 
-@router.get("/studies", response_model=list[StudyOut])
-def list_studies(store: StoreDep) -> list[StudyOut]:
+@router.get("/studies", response_model=list[StudyOut], summary="Studies, a page at a time")
+def list_studies(
+    store: StoreDep,
+    response: Response,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(MAX_PAGE, ge=1, le=MAX_PAGE),
+) -> list[StudyOut]:
     store.default_study()
-    return [StudyOut.of(s) for s in store.list_studies()]
+    response.headers["X-Total-Count"] = str(store.count_studies())
+    return [StudyOut.of(s) for s in store.list_studies(offset, limit)]
 
 
 @router.post("/studies", response_model=StudyOut, status_code=201)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from sqlalchemy import ForeignKey, LargeBinary, String, Text, select
+from sqlalchemy import ForeignKey, LargeBinary, String, Text, func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
@@ -227,10 +227,14 @@ class Store:
             s.flush()
             return self._participant(s, row)
 
-    def list_participants(self) -> list[Participant]:
+    def list_participants(self, offset: int = 0, limit: int | None = None) -> list[Participant]:
         with self._session() as s:
-            rows = s.scalars(select(_ParticipantRow).order_by(_ParticipantRow.id)).all()
-            return [self._participant(s, r) for r in rows]
+            q = select(_ParticipantRow).order_by(_ParticipantRow.id).offset(offset).limit(limit)
+            return [self._participant(s, r) for r in s.scalars(q).all()]
+
+    def count_participants(self) -> int:
+        with self._session() as s:
+            return int(s.scalar(select(func.count()).select_from(_ParticipantRow)) or 0)
 
     def get_participant(self, participant_id: int) -> Participant:
         with self._session() as s:
@@ -339,9 +343,14 @@ class Store:
             s.flush()
             return _study(row)
 
-    def list_studies(self) -> list[Study]:
+    def list_studies(self, offset: int = 0, limit: int | None = None) -> list[Study]:
         with self._session() as s:
-            return [_study(r) for r in s.scalars(select(_StudyRow).order_by(_StudyRow.id)).all()]
+            q = select(_StudyRow).order_by(_StudyRow.id).offset(offset).limit(limit)
+            return [_study(r) for r in s.scalars(q).all()]
+
+    def count_studies(self) -> int:
+        with self._session() as s:
+            return int(s.scalar(select(func.count()).select_from(_StudyRow)) or 0)
 
     def get_study(self, study_id: int) -> Study:
         with self._session() as s:

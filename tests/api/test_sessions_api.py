@@ -105,3 +105,14 @@ def test_bad_requests_say_what_is_wrong(client: TestClient) -> None:
     client.post(f"{API}/sessions/{s['id']}/end")
     late = client.post(f"{API}/sessions/{s['id']}/events", json={"kind": "note"})
     assert late.status_code == 409 and "ended" in late.json()["detail"]
+
+
+def test_participants_and_studies_are_paged_with_their_total(client: TestClient) -> None:
+    ids = [_participant(client, f"P{i:02d}") for i in range(5)]
+    page = client.get(f"{API}/participants", params={"offset": 1, "limit": 2})
+    assert page.headers["X-Total-Count"] == "5" and [p["id"] for p in page.json()] == ids[1:3]
+    for name in ("a", "b"):
+        client.post(f"{API}/studies", json={"name": f"study {name}"})
+    studies = client.get(f"{API}/studies", params={"limit": 1})
+    assert studies.headers["X-Total-Count"] == "3" and len(studies.json()) == 1  # with the default study
+    assert client.get(f"{API}/participants", params={"limit": 501}).status_code == 422
