@@ -8,21 +8,23 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from fastapi.testclient import TestClient
 
 from backend.api import exports
+from backend.api.security import authorize
 from backend.app import create_app
 from backend.config import Settings
 from backend.export import layout
+from tests.authn import api_token
 from tests.export.conftest import unzip
 from tests.export.recordings import build_study
 
 
 def with_exports(app: FastAPI) -> FastAPI:
-    """The exports router, unless the app already includes it."""
+    """The exports router, unless the app already includes it (as the app includes its routers)."""
     if not any(getattr(r, "path", None) == "/api/v1/export-format" for r in app.routes):
-        app.include_router(exports.router, prefix="/api/v1")
+        app.include_router(exports.router, prefix="/api/v1", dependencies=[Depends(authorize)])
     return app
 
 
@@ -39,6 +41,8 @@ def served(tmp_path: Path) -> Iterator[Served]:
     fx.store.close()
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
     with TestClient(with_exports(create_app(settings, start_threads=False))) as client:
+        # Analysts are who exports are for: an analyst's token (reads study data, changes nothing).
+        client.headers["Authorization"] = f"Bearer {api_token(client.app.state.store, 'analyst')}"  # type: ignore[attr-defined]
         yield Served(client, fx.study_id, fx.session.id)
 
 
@@ -100,3 +104,9 @@ def test_the_routes_are_documented(served: Served) -> None:
     assert {"404", "422"} <= set(session["responses"])
     assert paths["/api/v1/studies/{study_id}/export"]["get"]["summary"]
     assert paths["/api/v1/export-format"]["get"]["summary"] == "The export archive's layout"
+
+
+def test_an_export_needs_a_login(served: Served) -> None:
+    del served.client.headers["Authorization"]
+    r = served.client.get(f"/api/v1/sessions/{served.session_id}/export")
+    assert r.status_code == 401 and r.headers["content-type"] == "application/json"
