@@ -36,6 +36,8 @@ _PAGES = {
     "/tlx": ("tlx.html", "tlx"),
     "/reaching": ("reaching.html", "reaching"),
     "/emg": ("emg.html", "emg"),
+    "/sessions": ("sessions.html", "sessions"),
+    "/accounts": ("accounts.html", "accounts"),
 }
 # Pages a participant's link login may open (everything else is staff only).
 _PARTICIPANT_PAGES = frozenset({"/tlx"})
