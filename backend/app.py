@@ -18,6 +18,7 @@ from backend.api import (
     control,
     devices,
     emg,
+    exports,
     pages,
     participants,
     reaching,
@@ -130,7 +131,19 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
 
     app.state.settings = settings
     # Every API route passes the one access policy (backend.api.security) before its handler.
-    for module in (auth, devices, participants, calibration, control, sim, reaching, sessions, tlx, emg):
+    for module in (
+        auth,
+        devices,
+        participants,
+        calibration,
+        control,
+        sim,
+        reaching,
+        sessions,
+        tlx,
+        emg,
+        exports,
+    ):
         app.include_router(module.router, prefix="/api/v1", dependencies=[Depends(authorize)])
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=str(pages.FRONTEND_DIR / "static")), name="static")
