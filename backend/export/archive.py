@@ -1,11 +1,14 @@
 """A session or a whole study as one ZIP archive, yielded in chunks (the layout: backend.export.layout).
 
 Nothing holds the whole archive: :class:`zipfile.ZipFile` writes to a write-only sink that
-is drained after every write (entries then carry data descriptors; ZIP64 where needed), and
-each recorded stream is read one record batch at a time (``backend.recording.iter_batches``),
-regrouped into pieces of at most :data:`CSV_PIECE_ROWS` rows for CSV and
-:data:`ROW_GROUP_ROWS` rows (one Parquet row group) for Parquet. Memory is bounded by one
-such piece per CSV worker plus one row group, whatever the session's length.
+is drained after every write (entries then carry data descriptors; ZIP64 where needed). Each
+recorded stream is read once, batch by batch (``backend.recording.iter_batches``), regrouped
+into contiguous pieces of at most :data:`CSV_PIECE_ROWS` rows, which worker threads format as
+CSV in order while the pieces are collected into Parquet row groups of at most
+:data:`ROW_GROUP_ROWS` rows. ZIP entries cannot interleave, so when both formats are asked for
+the stream's Parquet file is encoded into a temporary file beside the CSV entry and copied in
+after it (one stream's Parquet, never the archive). Memory is bounded by a few pieces in flight
+plus one row group being collected and one being encoded, whatever the session's length.
 
 :func:`session_archive` and :func:`study_archive` check what is asked for (unknown session
 or study: NotFoundError; bad formats: InputDataError) before returning, so an HTTP
@@ -16,14 +19,16 @@ A session still running is exported with what it has recorded so far (its
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import functools
 import importlib.metadata
-import itertools
 import json
 import logging
 import math
 import os
 import re
+import tempfile
 import zipfile
 from collections import deque
 from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
@@ -31,7 +36,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -40,31 +45,36 @@ import pyarrow.parquet as pq
 
 from backend.errors import InputDataError, NotFoundError
 from backend.export import layout
-from backend.recording import BatchIterator, iter_batches, list_streams
+from backend.recording import iter_batches, list_streams
 from backend.study.sessions import MAX_PAGE, SessionRecord
 from backend.study.store import EmgImportRecord, Participant, Store, Study, TlxRecord
 
 log = logging.getLogger(__name__)
 
 Chunks = Generator[bytes, None, None]
+_A = TypeVar("_A")
+_R = TypeVar("_R")
 
 # The archive is handed out in chunks of about this size (fewer, larger writes to the socket).
 CHUNK_BYTES = 1 << 20
-# Recorded batches are regrouped into pieces of at most this many rows (or bytes) ...
+# Recorded batches (a recorder writes one every 40 ms: ~5 rows of 120 Hz gaze) are regrouped
+# into contiguous pieces of at most this many rows (or bytes) ...
 CSV_PIECE_ROWS = 65_536
 CSV_PIECE_BYTES = 8 << 20
-# ... and into Parquet row groups of at most this many (256 Ki rows of 2 kHz EMG: ~2 min).
-ROW_GROUP_ROWS = 262_144
-ROW_GROUP_BYTES = 32 << 20
+# ... and pieces into Parquet row groups of at most this many (128 Ki rows of 2 kHz EMG: ~1 min).
+ROW_GROUP_ROWS = 131_072
+ROW_GROUP_BYTES = 16 << 20
 # Metadata files (TSV, JSON) are small and compress well: deflate at zlib's default level.
 META_LEVEL = 6
 # CSV entries are STORED by default. Measured on the benchmark's one-hour session (2 shared
-# cores, benchmarks/bench_export.py): formatting the 7.2 M EMG rows as CSV takes ~3.3 s of one
-# core and deflating the resulting ~390 MB at level 1 another ~4 s (~95 MB/s, zlib 1.2.13), so
-# a deflated export takes ~8-9 s against the 5 s target; stored, the export fits in it. The
-# Parquet copy is the compact one (~1/3 of the CSV). ``csv_deflate=True`` trades time for size.
+# cores, benchmarks/bench_export.py): formatting its ~400 MB of CSV takes ~4 s of CPU (split over
+# two threads), and deflating that at level 1 another ~4 s of one core (~95 MB/s, zlib 1.2.13,
+# which Python's zipfile runs in the thread writing the archive), which puts the export well
+# over the 5 s target; stored, it fits. The Parquet copy is the compact one (~1/3 of the CSV).
+# ``csv_deflate=True`` trades time for size.
 CSV_DEFLATE_LEVEL = 1
-# CSV formatting (Arrow, without the GIL) runs in this many threads, in order.
+# Combining a piece and formatting it as CSV (Arrow, without the GIL) runs in this many threads,
+# in order; Parquet row groups are encoded in one more.
 CSV_WORKERS = max(1, min(2, os.cpu_count() or 1))
 # Parquet: Snappy (what every reader reads); dictionary encoding only for text columns (tried
 # on high-cardinality float columns it costs ~8x the write time and falls back anyway).
@@ -237,31 +247,141 @@ def _software_version() -> str:
 
 
 # -- tables of Arrow data ----------------------------------------------------------------------------
-def _regroup(
-    batches: Iterable[pa.RecordBatch], schema: pa.Schema, max_rows: int, max_bytes: int
-) -> Iterator[pa.Table]:
-    """Recorded batches (often small: a recorder flushes often) regrouped, without copying,
-    into tables of at most ``max_rows`` rows and about ``max_bytes`` bytes (the row width is
-    taken from the first batch); a larger batch is sliced."""
+def _groups(
+    batches: Iterable[pa.RecordBatch], max_rows: int, max_bytes: int
+) -> Iterator[list[pa.RecordBatch]]:
+    """Recorded batches regrouped, without copying, into lists of at most ``max_rows`` rows and
+    about ``max_bytes`` bytes (the row width taken from the first batch); a larger batch is sliced."""
     held: list[pa.RecordBatch] = []
     rows = 0
     limit: int | None = None
     for batch in batches:
-        if limit is None and batch.num_rows:
-            width = max(1, batch.nbytes // batch.num_rows)
-            limit = max(1, min(max_rows, max_bytes // width))
+        n = batch.num_rows
+        if limit is None:
+            if not n:
+                continue
+            limit = max(1, min(max_rows, max_bytes // max(1, batch.nbytes // n)))
+        if rows + n < limit:
+            held.append(batch)
+            rows += n
+            continue
         start = 0
-        while start < batch.num_rows:
-            assert limit is not None
-            take = min(batch.num_rows - start, limit - rows)
-            held.append(batch.slice(start, take) if (start or take < batch.num_rows) else batch)
+        while start < n:
+            take = min(n - start, limit - rows)
+            held.append(batch.slice(start, take) if (start or take < n) else batch)
             start += take
             rows += take
             if rows >= limit:
-                yield pa.Table.from_batches(held, schema)
+                yield held
                 held, rows = [], 0
     if held:
-        yield pa.Table.from_batches(held, schema)
+        yield held
+
+
+def _prepare(
+    schema: pa.Schema, csv_columns: list[str] | None, batches: list[pa.RecordBatch]
+) -> tuple[pa.Table, pa.Buffer | None]:
+    """A piece made contiguous (one chunk per column: what the writers are fast with) and, when
+    asked, its CSV rows. Runs in a worker; Arrow does both without the GIL."""
+    table = pa.Table.from_batches(batches, schema)
+    if len(batches) > 1:
+        table = table.combine_chunks()
+    if csv_columns is None:
+        return table, None
+    return table, _csv_body(table if len(csv_columns) == len(schema) else table.select(csv_columns))
+
+
+class _RowGroups:
+    """Pieces collected into Parquet row groups of at most ROW_GROUP_ROWS rows / ROW_GROUP_BYTES."""
+
+    def __init__(self) -> None:
+        self._held: list[pa.Table] = []
+        self._rows = self._bytes = 0
+
+    def add(self, table: pa.Table) -> pa.Table | None:
+        self._held.append(table)
+        self._rows += table.num_rows
+        self._bytes += table.nbytes
+        if self._rows >= ROW_GROUP_ROWS or self._bytes >= ROW_GROUP_BYTES:
+            return self.flush()
+        return None
+
+    def flush(self) -> pa.Table | None:
+        if not self._held:
+            return None
+        group = self._held[0] if len(self._held) == 1 else pa.concat_tables(self._held)
+        self._held, self._rows, self._bytes = [], 0, 0
+        return group
+
+
+def _parquet_writer(sink: Any, schema: pa.Schema) -> pq.ParquetWriter:
+    text = _text_columns(schema)
+    return pq.ParquetWriter(
+        sink,
+        schema,
+        compression=PARQUET_COMPRESSION,
+        use_dictionary=text if text else False,
+        write_statistics=True,
+    )
+
+
+class _ParquetSpool:
+    """A stream's Parquet file, made while its CSV entry is written (ZIP entries cannot
+    interleave, and reading the recording twice costs more than the copy): row groups are
+    encoded in their own thread into a temporary file, copied into the archive after the CSV
+    and removed. It holds one stream's Parquet (about a third of its CSV), never the archive."""
+
+    def __init__(self, schema: pa.Schema, executor: ThreadPoolExecutor) -> None:
+        fd, name = tempfile.mkstemp(prefix="vergence-export-", suffix=".parquet")
+        os.close(fd)
+        self.path = Path(name)
+        self._executor = executor
+        self._file = pa.OSFile(name, "wb")
+        self._writer = _parquet_writer(self._file, schema)
+        self._groups = _RowGroups()
+        self._pending: Future[None] | None = None
+        self._open = True
+
+    def _submit(self, group: pa.Table | None) -> None:
+        if self._pending is not None:
+            self._pending.result()  # one row group in flight: bounded memory, errors surface here
+            self._pending = None
+        if group is not None:
+            self._pending = self._executor.submit(self._writer.write_table, group, group.num_rows)
+
+    def add(self, table: pa.Table) -> None:
+        group = self._groups.add(table)
+        if group is not None:
+            self._submit(group)
+
+    def finish(self) -> None:
+        self._submit(self._groups.flush())
+        self._submit(None)
+        self._close()
+
+    def blocks(self, size: int) -> Iterator[bytes]:
+        with open(self.path, "rb") as f:
+            while block := f.read(size):
+                yield block
+
+    def _close(self) -> None:
+        if self._open:
+            self._open = False
+            try:
+                self._writer.close()
+            finally:
+                self._file.close()
+
+    def remove(self) -> None:
+        try:
+            if self._pending is not None:
+                self._pending.cancel()
+                with contextlib.suppress(Exception):
+                    self._pending.result()
+            with contextlib.suppress(Exception):
+                self._close()
+        finally:
+            self.path.unlink(missing_ok=True)
 
 
 def _csv_body(table: pa.Table) -> pa.Buffer:
@@ -293,10 +413,10 @@ def _text_columns(schema: pa.Schema) -> list[str]:
 
 
 def _ordered_map(
-    pool: ThreadPoolExecutor, fn: Callable[[pa.Table], pa.Buffer], items: Iterable[pa.Table], in_flight: int
-) -> Iterator[pa.Buffer]:
+    pool: ThreadPoolExecutor, fn: Callable[[_A], _R], items: Iterable[_A], in_flight: int
+) -> Iterator[_R]:
     """``map`` in order with at most ``in_flight`` items submitted (bounded memory)."""
-    pending: deque[Future[pa.Buffer]] = deque()
+    pending: deque[Future[_R]] = deque()
     try:
         for item in items:
             pending.append(pool.submit(fn, item))
@@ -412,6 +532,7 @@ class _ArchiveWriter:
         self.generated_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
         self.zs = _ZipStream(self.generated_at)
         self._pool: ThreadPoolExecutor | None = None
+        self._parquet_pool: ThreadPoolExecutor | None = None
 
     def _path(self, relative: str) -> str:
         return f"{self.plan.root}/{relative}"
@@ -421,6 +542,12 @@ class _ArchiveWriter:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(CSV_WORKERS, thread_name_prefix="vergence-export")
         return self._pool
+
+    @property
+    def parquet_pool(self) -> ThreadPoolExecutor:
+        if self._parquet_pool is None:
+            self._parquet_pool = ThreadPoolExecutor(1, thread_name_prefix="vergence-export-parquet")
+        return self._parquet_pool
 
     # -- the whole archive --------------------------------------------------------------------------
     def generate(self) -> Chunks:
@@ -437,8 +564,9 @@ class _ArchiveWriter:
             log.exception("export %s failed part-way: the archive is incomplete", self.plan.root)
             raise
         finally:
-            if self._pool is not None:
-                self._pool.shutdown(wait=True, cancel_futures=True)
+            for pool in (self._pool, self._parquet_pool):
+                if pool is not None:
+                    pool.shutdown(wait=True, cancel_futures=True)
 
     def _dataset_files(self) -> Chunks:
         p, st = self.plan, self.plan.study
@@ -707,55 +835,39 @@ class _ArchiveWriter:
     def _stream(
         self, code: str, s: SessionRecord, name: str, path: Path
     ) -> Generator[bytes, None, dict[str, Any]]:
+        """One pass over the recording: each piece goes to the CSV entry and to the Parquet
+        row groups (spooled when both formats are asked for, see _ParquetSpool)."""
         source = f"{s.recording_dir}/{path.name}"
         info: dict[str, Any] = {"source": source}
         try:
-            first = iter_batches(path)
+            it = iter_batches(path)
         except (InputDataError, NotFoundError) as exc:
             info.update(modality=layout.modality(name), rows=0, truncated=True, files=[])
             info["note"] = f"not exported: {exc}"
             return info
-        schema, meta = first.schema, first.metadata
+        schema, meta = it.schema, it.metadata
         kind = meta.get("kind") if isinstance(meta.get("kind"), str) else None
         info["modality"] = layout.modality(name, kind)
-        time_col = schema.names[0]  # t_s: the reader checks it
+        files = [layout.stream_file(code, s.id, name, fmt, kind) for fmt in self.formats]
+        csv_columns = _csv_columns(schema) if "csv" in self.formats else None
+        omitted = [c for c in schema.names if csv_columns is not None and c not in csv_columns]
         span: list[float] = []
-        files: list[str] = []
-        omitted: list[str] = []
-
-        def observe(tables: Iterator[pa.Table]) -> Iterator[pa.Table]:
-            for t in tables:
-                if t.num_rows:
-                    col = t.column(time_col)
-                    span[:] = [span[0] if span else col[0].as_py(), col[-1].as_py()]
-                yield t
-
-        for i, fmt in enumerate(self.formats):
-            # Later passes read exactly the batches the first one did (the file may still grow).
-            reader: Iterable[pa.RecordBatch] = first if i == 0 else _first_batches(path, first.batches)
-            rel = layout.stream_file(code, s.id, name, fmt, kind)
-            files.append(rel)
-            if fmt == "csv":
-                columns = _csv_columns(schema)
-                omitted = [c for c in schema.names if c not in columns]
-                tables = _regroup(reader, schema, CSV_PIECE_ROWS, CSV_PIECE_BYTES)
-                if i == 0:
-                    tables = observe(tables)
-                yield from self._write_csv(
-                    rel,
-                    schema.select(columns) if omitted else schema,
-                    (t.select(columns) for t in tables) if omitted else tables,
-                )
+        prepare = functools.partial(_prepare, schema, csv_columns)
+        pieces = _ordered_map(
+            self.pool, prepare, _groups(it, CSV_PIECE_ROWS, CSV_PIECE_BYTES), CSV_WORKERS + 1
+        )
+        try:
+            if csv_columns is None:  # Parquet only: straight into its entry
+                yield from self._write_parquet(files[0], schema, (t for t, _ in _observe(pieces, span)))
             else:
-                tables = _regroup(reader, schema, ROW_GROUP_ROWS, ROW_GROUP_BYTES)
-                if i == 0:
-                    tables = observe(tables)
-                yield from self._write_parquet(rel, schema, tables)
+                yield from self._csv_and_parquet(files, schema, csv_columns, _observe(pieces, span))
+        finally:
+            it.close()
         note = None
-        if first.truncated:
+        if it.truncated:
             note = (
-                f"the recording ends in an incomplete message ({first.problem}): exported the "
-                f"{first.rows} rows before it"
+                f"the recording ends in an incomplete message ({it.problem}): exported the "
+                f"{it.rows} rows before it"
             )
             if s.status == "running":
                 note += " (the session was still running)"
@@ -764,15 +876,15 @@ class _ArchiveWriter:
             "SamplingFrequency": meta.get("rate_hz"),
             "StartTime": span[0] if span else None,
             "EndTime": span[1] if span else None,
-            "RowCount": first.rows,
-            "TimeColumn": time_col,
+            "RowCount": it.rows,
+            "TimeColumn": schema.names[0],
             "Columns": schema.names,
             "Units": meta.get("units", {}),
             "Descriptions": meta.get("description", {}),
             "DataTypes": {f.name: str(f.type) for f in schema},
             "Device": meta.get("device"),
             "Clock": meta.get("clock"),
-            "Truncated": first.truncated,
+            "Truncated": it.truncated,
             "Note": note,
             "Files": files,
             "Source": source,
@@ -783,34 +895,60 @@ class _ArchiveWriter:
         sidecar_name = layout.stream_file(code, s.id, name, "json", kind)
         self.zs.add(self._path(sidecar_name), _json(sidecar))
         yield from self.zs.chunks()
-        info.update(rows=first.rows, truncated=first.truncated, files=[*files, sidecar_name])
+        info.update(rows=it.rows, truncated=it.truncated, files=[*files, sidecar_name])
         if note:
             info["note"] = note
         return info
 
-    def _write_csv(self, rel: str, schema: pa.Schema, tables: Iterable[pa.Table]) -> Chunks:
-        with self.zs.open(self._path(rel), deflate=self.csv_level) as f:
-            f.write(_csv_header(schema))
-            for body in _ordered_map(self.pool, _csv_body, tables, CSV_WORKERS + 1):
-                f.write(body)
+    def _csv_and_parquet(
+        self,
+        files: list[str],
+        schema: pa.Schema,
+        csv_columns: list[str],
+        pieces: Iterable[tuple[pa.Table, pa.Buffer | None]],
+    ) -> Chunks:
+        spool = _ParquetSpool(schema, self.parquet_pool) if len(files) > 1 else None
+        try:
+            with self.zs.open(self._path(files[0]), deflate=self.csv_level) as f:
+                f.write(_csv_header(pa.schema([schema.field(c) for c in csv_columns])))
+                for table, body in pieces:
+                    f.write(body)
+                    if spool is not None:
+                        spool.add(table)
+                    yield from self.zs.chunks()
+            yield from self.zs.chunks()
+            if spool is not None:
+                spool.finish()
+                with self.zs.open(self._path(files[1])) as f:  # stored: Parquet pages are compressed
+                    for block in spool.blocks(CHUNK_BYTES):
+                        f.write(block)
+                        yield from self.zs.chunks()
                 yield from self.zs.chunks()
+        finally:
+            if spool is not None:
+                spool.remove()
+
+    def _write_csv(self, rel: str, table: pa.Table) -> Chunks:
+        """A small table (an EMG import's envelopes) as CSV."""
+        with self.zs.open(self._path(rel), deflate=self.csv_level) as f:
+            f.write(_csv_header(table.schema))
+            f.write(_csv_body(table))
         yield from self.zs.chunks()
 
     def _write_parquet(self, rel: str, schema: pa.Schema, tables: Iterable[pa.Table]) -> Chunks:
         with self.zs.open(self._path(rel)) as f:  # stored: Parquet pages are compressed already
             out = pa.BufferedOutputStream(pa.PythonFile(_EntryFile(f), mode="w"), buffer_size=CHUNK_BYTES)
-            text = _text_columns(schema)
-            writer = pq.ParquetWriter(
-                out,
-                schema,
-                compression=PARQUET_COMPRESSION,
-                use_dictionary=text if text else False,
-                write_statistics=True,
-            )
+            writer = _parquet_writer(out, schema)
+            groups = _RowGroups()
             try:
                 for table in tables:
-                    writer.write_table(table, row_group_size=max(1, table.num_rows))
-                    yield from self.zs.chunks()
+                    group = groups.add(table)
+                    if group is not None:
+                        writer.write_table(group, row_group_size=group.num_rows)
+                        yield from self.zs.chunks()
+                group = groups.flush()
+                if group is not None:
+                    writer.write_table(group, row_group_size=group.num_rows)
             finally:
                 writer.close()
                 out.close()
@@ -841,7 +979,7 @@ class _ArchiveWriter:
             rel = layout.envelope_file(code, session_id, imp.id, fmt)
             files.append(rel)
             if fmt == "csv":
-                yield from self._write_csv(rel, table.schema, [table])
+                yield from self._write_csv(rel, table)
             else:
                 yield from self._write_parquet(rel, table.schema, [table])
         rate = None
@@ -872,12 +1010,15 @@ class _ArchiveWriter:
         yield from self.zs.chunks()
 
 
-def _first_batches(path: Path, n: int) -> Iterator[pa.RecordBatch]:
-    it: BatchIterator = iter_batches(path)
-    try:
-        yield from itertools.islice(it, n)
-    finally:
-        it.close()
+def _observe(
+    pieces: Iterable[tuple[pa.Table, pa.Buffer | None]], span: list[float]
+) -> Iterator[tuple[pa.Table, pa.Buffer | None]]:
+    """Pass pieces on, keeping the first and last t_s seen in ``span``."""
+    for table, body in pieces:
+        if table.num_rows:
+            t = table.column(0)
+            span[:] = [span[0] if span else t[0].as_py(), t[-1].as_py()]
+        yield table, body
 
 
 def _expected_streams(summary: dict[str, Any] | None) -> list[str]:

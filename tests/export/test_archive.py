@@ -8,6 +8,7 @@ import csv
 import io
 import json
 import shutil
+import tempfile
 import tracemalloc
 from pathlib import Path
 from typing import Any
@@ -392,3 +393,25 @@ def test_a_file_that_is_not_named_like_a_stream_is_skipped_and_noted(fx: Fixture
     s = _json(files, _ses(fx, "session", "json"))
     assert list(s["recording"]["skipped_files"]) == ["events-copy.arrows"]
     assert "events-copy" not in s["streams"] and not any("events-copy" in n for n in files)
+
+
+def test_the_parquet_spool_is_removed_after_an_export_and_when_one_is_abandoned(
+    fx: Fixture, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    spool_dir = tmp_path / "spool"
+    spool_dir.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spool_dir))
+    assert fx.session.recording_dir is not None
+    schema = schema_of("emg")
+    write_stream(fx.data_dir / fx.session.recording_dir / "emg.arrows", schema, synth(schema, 400_000), 80)
+    unzip(session_archive(fx.store, fx.data_dir, fx.session.id))
+    assert list(spool_dir.iterdir()) == []
+    chunks = iter(session_archive(fx.store, fx.data_dir, fx.session.id))
+    seen = False
+    for _ in chunks:
+        if list(spool_dir.iterdir()):
+            seen = True  # inside the EMG stream's CSV entry, its Parquet being spooled
+            break
+    assert seen
+    chunks.close()  # type: ignore[attr-defined]  # the client went away
+    assert list(spool_dir.iterdir()) == []

@@ -8,24 +8,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from fastapi import Depends, FastAPI
 from fastapi.testclient import TestClient
 
-from backend.api import exports
-from backend.api.security import authorize
 from backend.app import create_app
 from backend.config import Settings
 from backend.export import layout
 from tests.authn import api_token
 from tests.export.conftest import unzip
 from tests.export.recordings import build_study
-
-
-def with_exports(app: FastAPI) -> FastAPI:
-    """The exports router, unless the app already includes it (as the app includes its routers)."""
-    if not any(getattr(r, "path", None) == "/api/v1/export-format" for r in app.routes):
-        app.include_router(exports.router, prefix="/api/v1", dependencies=[Depends(authorize)])
-    return app
 
 
 @dataclass
@@ -40,7 +30,7 @@ def served(tmp_path: Path) -> Iterator[Served]:
     fx = build_study(tmp_path)  # the app opens the same database (data_dir/vergence.sqlite3)
     fx.store.close()
     settings = Settings(data_dir=tmp_path, sim={"arm_model": "builtin"}, server={"enable_viser": False})
-    with TestClient(with_exports(create_app(settings, start_threads=False))) as client:
+    with TestClient(create_app(settings, start_threads=False)) as client:
         # Analysts are who exports are for: an analyst's token (reads study data, changes nothing).
         client.headers["Authorization"] = f"Bearer {api_token(client.app.state.store, 'analyst')}"  # type: ignore[attr-defined]
         yield Served(client, fx.study_id, fx.session.id)
