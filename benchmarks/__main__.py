@@ -12,6 +12,7 @@ BENCHMARKS = (
     "benchmarks.bench_reaching",
     "benchmarks.bench_subroutines",
     "benchmarks.bench_ingest",
+    "benchmarks.bench_export",
 )
 
 
