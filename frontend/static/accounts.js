@@ -11,6 +11,7 @@ let me = null;
 let users = [];
 let logItems = [];
 let logTotal = 0;
+let shownTokenId = null; // the new token whose secret is on the page
 
 // Copy to the clipboard; on a plain-http address the clipboard API is missing: select instead.
 async function copyField(input, button) {
@@ -135,11 +136,17 @@ function confirmRevoke(t, cell) {
     yes.disabled = true;
     try {
       await api(`/auth/tokens/${t.id}`, { method: "DELETE" });
-      showNotice($("#tok-msg"), "ok", `Token “${t.name}” revoked.`, null);
+      if (t.id === shownTokenId) {
+        $("#tok-new").hidden = true;
+        $("#tok-secret").value = "";
+        shownTokenId = null;
+      }
+      await loadTokens();
+      showNotice($("#tok-msg"), "ok", `Token “${t.name}” revoked.`, "Scripts using it are refused from now on.");
     } catch (err) {
+      await loadTokens();
       showNotice($("#tok-msg"), "error", "The token was not revoked.", err.message);
     }
-    await loadTokens();
   });
 }
 
@@ -158,6 +165,7 @@ $("#tok-form").addEventListener("submit", async (ev) => {
     const t = await api("/auth/tokens", { method: "POST", body: { name } });
     $("#tok-name").value = "";
     $("#tok-secret").value = t.token;
+    shownTokenId = t.id;
     $("#tok-example").textContent = `curl -H "Authorization: Bearer ${t.token}" ${location.origin}/api/v1/sessions`;
     $("#tok-new").hidden = false;
     showNotice(box, "ok", `Token “${t.name}” made.`, "Copy it now: it is not shown again. Anyone with it can read the study data as you.");
@@ -201,7 +209,7 @@ function userRow(u) {
   const actions = el("td", {}, el("div", { class: "row acc-actions" }, reset, toggle));
   reset.addEventListener("click", () => {
     const input = el("input", { type: "text", class: "acc-input", "aria-label": `New password for ${u.username}`, autocomplete: "off", spellcheck: "false" });
-    const set = el("button", { type: "button", class: "btn btn-small btn-primary" }, "Set password");
+    const set = el("button", { type: "button", class: "btn btn-small btn-primary", "aria-label": `Set the new password of ${u.username}` }, "Set password");
     const cancel = el("button", { type: "button", class: "btn btn-small" }, "Cancel");
     const form = el("div", { class: "acc-reset" }, input, el("div", { class: "row acc-confirm" }, set, cancel));
     actions.append(form);
@@ -230,13 +238,15 @@ function userRow(u) {
 async function patchUser(u, body, okText) {
   const box = $("#users-msg");
   showNotice(box, "", null, null);
+  // The table is refreshed before the notice, so what the notice says is already in the table.
   try {
     await api(`/users/${u.id}`, { method: "PATCH", body });
+    await loadUsers();
     showNotice(box, "ok", okText, null);
   } catch (err) {
+    await loadUsers();
     showNotice(box, "error", `${u.username} was not changed.`, err.message);
   }
-  await loadUsers();
 }
 
 $("#user-form").addEventListener("submit", async (ev) => {
@@ -253,8 +263,8 @@ $("#user-form").addEventListener("submit", async (ev) => {
   try {
     const u = await api("/users", { method: "POST", body: { username, password, role } });
     $("#user-form").reset();
-    showNotice(box, "ok", `Account “${u.username}” (${u.role}) made.`, "Tell them the initial password in person; they can change it here after logging in.");
     await loadUsers();
+    showNotice(box, "ok", `Account “${u.username}” (${u.role}) made.`, "Tell them the initial password in person; they can change it here after logging in.");
   } catch (err) {
     showNotice(box, "error", "The account was not made.", err.message);
   } finally {

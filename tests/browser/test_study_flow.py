@@ -392,3 +392,121 @@ def test_clinician_study_flow_tlx_link_emg_export(
     _analyst_cannot_start(browser, base, study_id, pid, shots)
     clin.close()
     print(f"screenshots: {shots}")
+
+
+def test_accounts_page_tokens_password_admin_actions_and_session_paging(
+    served: ServedApp, browser: Any, artifacts: Path
+) -> None:
+    import urllib.error
+    import urllib.request
+
+    from tests.authn import browser_login
+
+    base = served.url
+    store = served.app.state.store
+    store.accounts.create_user("tok", "the token user's password", "clinician")
+
+    def call(token: str) -> int:
+        req = urllib.request.Request(f"{base}/api/v1/sessions", headers={"Authorization": f"Bearer {token}"})
+        try:
+            with urllib.request.urlopen(req, timeout=10) as resp:
+                return int(resp.status)
+        except urllib.error.HTTPError as exc:
+            return int(exc.code)
+
+    # A clinician: their own password and tokens; no admin parts.
+    user = Browser(browser, TABLET)
+    pg = user.page
+    _login(pg, base, ("tok", "the token user's password"), "/accounts")
+    pg.locator("#tokens-table tbody", has_text="No API tokens yet").wait_for()
+    assert pg.locator("#admin-users").is_hidden() and pg.locator("#admin-log").is_hidden()
+    pg.get_by_role("button", name="Make API token").click()
+    assert "Give the token a name" in pg.locator("#tok-msg .notice-error").inner_text()
+    pg.get_by_label("Token name").fill("R analysis")
+    pg.get_by_role("button", name="Make API token").click()
+    secret_field = pg.get_by_label("Your new API token")
+    secret_field.wait_for()
+    secret = secret_field.input_value()
+    assert secret.startswith("vgt_"), secret
+    example = pg.locator("#tok-example").inner_text()
+    assert example == f'curl -H "Authorization: Bearer {secret}" {base}/api/v1/sessions', example
+    assert call(secret) == 200
+    pg.locator("#tokens-table tr[data-token-id]", has_text="R analysis").wait_for()
+    _fits(pg)
+    flow.shot(pg, artifacts, "flow13_accounts_token_1024")
+    pg.get_by_role("button", name="Revoke token R analysis").click()
+    pg.get_by_role("button", name="Yes, revoke").click()
+    pg.locator("#tokens-table .badge", has_text="revoked").wait_for()
+    assert call(secret) == 401
+    assert secret_field.is_hidden()  # the revoked secret is off the page
+
+    # The password: a wrong current one and two different new ones are refused, saying why.
+    pg.get_by_label("Current password").fill("not my password")
+    pg.get_by_label(re.compile(r"^New password —")).fill("a brand new password")
+    pg.get_by_label("New password again").fill("a brand new password")
+    pg.get_by_role("button", name="Change password").click()
+    assert "current password is wrong" in pg.locator("#pw-msg .notice-error").inner_text()
+    pg.get_by_label("Current password").fill("the token user's password")
+    pg.get_by_label("New password again").fill("a different new password")
+    pg.get_by_role("button", name="Change password").click()
+    assert "differ" in pg.locator("#pw-msg .notice-error").inner_text()
+    pg.get_by_label("New password again").fill("a brand new password")
+    pg.get_by_role("button", name="Change password").click()
+    pg.locator("#pw-msg .notice-ok", has_text="Password changed").wait_for()
+    flow.shot(pg, artifacts, "flow14_password_changed_1024")
+    user.check()
+    user.close()
+    assert store.accounts.verify_password("tok", "a brand new password") is not None
+
+    # The admin: role, disable and enable, reset password; the export log is there.
+    admin = Browser(browser, {"width": 1440, "height": 1000})
+    browser_login(admin.context, base, store, "admin")
+    pg = admin.page
+    pg.goto(base + "/accounts", wait_until="domcontentloaded")
+    row = pg.locator('#users-table tr[data-user="tok"]')
+    row.wait_for()
+    pg.get_by_label("Role of tok", exact=True).select_option("analyst")
+    pg.get_by_role("button", name="Change role of tok").click()
+    pg.locator("#users-msg .notice-ok", has_text="tok is now analyst").wait_for()
+    pg.get_by_role("button", name="Disable tok").click()
+    pg.locator("#users-msg .notice-ok", has_text="disabled").wait_for()
+    assert "disabled" in pg.locator('#users-table tr[data-user="tok"]').inner_text()
+    assert store.accounts.verify_password("tok", "a brand new password") is None
+    pg.get_by_role("button", name="Enable tok").click()
+    pg.locator("#users-msg .notice-ok", has_text="can log in again").wait_for()
+    pg.get_by_role("button", name="Reset password of tok").click()
+    pg.get_by_label("New password for tok").fill("reset by the admin")
+    pg.get_by_role("button", name="Set the new password of tok").click()
+    pg.locator("#users-msg .notice-ok", has_text="password is reset").wait_for()
+    who = store.accounts.verify_password("tok", "reset by the admin")
+    assert who is not None and who.role == "analyst" and who.active
+    assert pg.locator("#log-table").is_visible()
+
+    # Sessions, newest first, 20 at a time with "Show more".
+    study = api_request(base, "/studies", {"name": "Paging study"})
+    pid = api_request(base, "/participants", {"code": "PG01"})["id"]
+    ids = []
+    for _ in range(23):
+        s = api_request(base, "/sessions", {"participant_id": pid, "study_id": study["id"], "record": False})
+        api_request(base, f"/sessions/{s['id']}/end", {})
+        ids.append(s["id"])
+    pg.goto(base + "/sessions", wait_until="domcontentloaded")
+    pg.get_by_label("Study", exact=True).select_option(label="Paging study")
+    rows = pg.locator("#sessions-table tbody tr[data-session-id]")
+    pg.wait_for_function(
+        "() => document.querySelectorAll('#sessions-table tr[data-session-id]').length === 20"
+    )
+    assert rows.first.get_attribute("data-session-id") == str(ids[-1])
+    assert "23 sessions, 20 shown" in pg.locator("#count").inner_text()
+    pg.get_by_role("button", name="Show more").click()
+    pg.wait_for_function(
+        "() => document.querySelectorAll('#sessions-table tr[data-session-id]').length === 23"
+    )
+    assert rows.last.get_attribute("data-session-id") == str(ids[0])
+    assert pg.get_by_role("button", name="Show more").is_hidden()
+    pg.get_by_role("button", name=f"Show session {ids[0]} of PG01").click()
+    pg.locator("#detail-title", has_text=f"Session {ids[0]} · PG01").wait_for()
+    assert "records no device streams" in pg.locator("#rec-note").inner_text()
+    flow.shot(pg, artifacts, "flow15_sessions_paged", top=False)
+    admin.check()
+    admin.close()
