@@ -61,6 +61,9 @@ CHUNK_BYTES = 1 << 20
 # into contiguous pieces of at most this many rows (or bytes) ...
 CSV_PIECE_ROWS = 65_536
 CSV_PIECE_BYTES = 8 << 20
+# ... and of at most this many batches: each holds a few KB of bookkeeping outside the Arrow
+# pool (~4 KB for gaze_binocular's 11 columns), which would otherwise dominate the memory.
+CSV_PIECE_BATCHES = 1024
 # ... and pieces into Parquet row groups of at most this many (128 Ki rows of 2 kHz EMG: ~1 min).
 ROW_GROUP_ROWS = 131_072
 ROW_GROUP_BYTES = 16 << 20
@@ -248,10 +251,11 @@ def _software_version() -> str:
 
 # -- tables of Arrow data ----------------------------------------------------------------------------
 def _groups(
-    batches: Iterable[pa.RecordBatch], max_rows: int, max_bytes: int
+    batches: Iterable[pa.RecordBatch], max_rows: int, max_bytes: int, max_batches: int
 ) -> Iterator[list[pa.RecordBatch]]:
-    """Recorded batches regrouped, without copying, into lists of at most ``max_rows`` rows and
-    about ``max_bytes`` bytes (the row width taken from the first batch); a larger batch is sliced."""
+    """Recorded batches regrouped, without copying, into lists of at most ``max_rows`` rows,
+    about ``max_bytes`` bytes (the row width taken from the first batch) and ``max_batches``
+    batches; a larger batch is sliced."""
     held: list[pa.RecordBatch] = []
     rows = 0
     limit: int | None = None
@@ -264,6 +268,9 @@ def _groups(
         if rows + n < limit:
             held.append(batch)
             rows += n
+            if len(held) >= max_batches:
+                yield held
+                held, rows = [], 0
             continue
         start = 0
         while start < n:
@@ -854,7 +861,10 @@ class _ArchiveWriter:
         span: list[float] = []
         prepare = functools.partial(_prepare, schema, csv_columns)
         pieces = _ordered_map(
-            self.pool, prepare, _groups(it, CSV_PIECE_ROWS, CSV_PIECE_BYTES), CSV_WORKERS + 1
+            self.pool,
+            prepare,
+            _groups(it, CSV_PIECE_ROWS, CSV_PIECE_BYTES, CSV_PIECE_BATCHES),
+            CSV_WORKERS + 1,
         )
         try:
             if csv_columns is None:  # Parquet only: straight into its entry
