@@ -28,6 +28,7 @@ import logging
 import math
 import os
 import re
+import stat
 import tempfile
 import zipfile
 from collections import deque
@@ -166,7 +167,7 @@ class _ZipStream:
     def _info(self, name: str, compress: int, level: int | None) -> zipfile.ZipInfo:
         info = zipfile.ZipInfo(name, self._date)
         info.compress_type = compress
-        info.external_attr = 0o644 << 16
+        info.external_attr = (stat.S_IFREG | 0o644) << 16  # a regular file, rw-r--r--
         if level is not None:
             # ZipFile.open takes the level from the ZipInfo (public as compress_level from 3.13).
             info._compresslevel = level  # type: ignore[attr-defined]

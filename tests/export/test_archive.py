@@ -10,6 +10,7 @@ import json
 import shutil
 import tempfile
 import tracemalloc
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -415,3 +416,14 @@ def test_the_parquet_spool_is_removed_after_an_export_and_when_one_is_abandoned(
     assert seen
     chunks.close()  # type: ignore[attr-defined]  # the client went away
     assert list(spool_dir.iterdir()) == []
+
+
+def test_entries_are_regular_files_stored_or_deflated_as_documented(fx: Fixture) -> None:
+    data = b"".join(session_archive(fx.store, fx.data_dir, fx.session.id))
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        for info in z.infolist():
+            assert info.external_attr >> 16 == 0o100644, info.filename
+            stored = info.filename.endswith((".csv", ".parquet"))
+            assert info.compress_type == (zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED), (
+                info.filename
+            )
