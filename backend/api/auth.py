@@ -198,11 +198,13 @@ def me(who: PrincipalDep) -> MeOut:
 
 
 @router.post("/auth/password", status_code=204, summary="Change your own password (ends your other logins)")
-def change_password(body: PasswordIn, store: StoreDep, who: PrincipalDep) -> Response:
+def change_password(body: PasswordIn, request: Request, store: StoreDep, who: PrincipalDep) -> Response:
     assert who.user is not None  # STAFF access
     if store.accounts.verify_password(who.user.username, body.current_password) is None:
         raise HTTPException(status.HTTP_403_FORBIDDEN, "the current password is wrong: nothing was changed")
-    store.accounts.update_user(who.user.id, password=body.new_password)
+    store.accounts.update_user(
+        who.user.id, password=body.new_password, keep_login=request.cookies.get(SESSION_COOKIE)
+    )
     return Response(status_code=204)
 
 

@@ -223,7 +223,10 @@ class AccountStore:
         role: str | None = None,
         active: bool | None = None,
         password: str | None = None,
+        keep_login: str | None = None,
     ) -> User:
+        """Change an account. Disabling it or setting its password ends its logins (all but
+        ``keep_login``, the cookie token of the login that changes its own password)."""
         if role is not None and role not in ROLES:
             raise InputDataError(f"a role is one of {', '.join(ROLES)}; got {role!r}")
         if password is not None:
@@ -244,8 +247,10 @@ class AccountStore:
                 row.password_hash = _hasher.hash(password)
             if active is False or password is not None:
                 # Logging out everywhere: a disabled account or a changed password ends its logins.
+                kept = None if keep_login is None or active is False else _sha(keep_login)
                 for login in s.scalars(select(LoginRow).where(LoginRow.user_id == user_id)):
-                    s.delete(login)
+                    if login.token_sha256 != kept:
+                        s.delete(login)
             if active is False:
                 for tok in s.scalars(
                     select(ApiTokenRow).where(

@@ -453,6 +453,7 @@ def test_accounts_page_tokens_password_admin_actions_and_session_paging(
     pg.get_by_label("New password again").fill("a brand new password")
     pg.get_by_role("button", name="Change password").click()
     pg.locator("#pw-msg .notice-ok", has_text="Password changed").wait_for()
+    assert "other logins" in pg.locator("#pw-msg").inner_text()  # this login stays, the others end
     flow.shot(pg, artifacts, "flow14_password_changed_1024")
     user.check()
     user.close()

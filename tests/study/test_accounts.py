@@ -115,3 +115,13 @@ def test_the_export_log_records_who_and_when(store: Store) -> None:
         ("bo", "study", 1),
         ("bo", "session", 3),
     ]
+
+
+def test_a_password_change_ends_the_other_logins_only(store: Store) -> None:
+    ana = store.accounts.create_user("ana", PW, "clinician")
+    here, _ = store.accounts.open_login(ana.id, dt.timedelta(hours=1))
+    elsewhere, _ = store.accounts.open_login(ana.id, dt.timedelta(hours=1))
+    store.accounts.update_user(ana.id, password="a new long password", keep_login=here)
+    assert store.accounts.login(here) is not None and store.accounts.login(elsewhere) is None
+    store.accounts.update_user(ana.id, active=False, keep_login=here)  # disabling ends every login
+    assert store.accounts.login(here) is None
