@@ -216,6 +216,7 @@ def _child(data_dir: str, session_id: int, warm_up_id: int, formats: str, out: s
     base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     anon_base_kb = _rss_anon_kb()
     size = chunks = biggest = 0
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     with _AnonPeak() as anon:
         t0 = time.perf_counter()
         archive = session_archive(store, Path(data_dir), session_id, formats, csv_deflate=deflate)
@@ -226,11 +227,14 @@ def _child(data_dir: str, session_id: int, warm_up_id: int, formats: str, out: s
                 chunks += 1
                 biggest = max(biggest, len(chunk))
         seconds = time.perf_counter() - t0
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    peak_kb = cpu1.ru_maxrss
+    cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     print(
         json.dumps(
             {
                 "seconds": seconds,
+                "cpu_s": cpu_s,
                 "bytes": size,
                 "chunks": chunks,
                 "biggest_chunk": biggest,
@@ -328,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
                 label,
                 "/dev/null" if out == os.devnull else "file",
                 f"{med:.2f}" + (f" (best {min(secs):.2f}, n={len(secs)})" if len(secs) > 1 else ""),
+                f"{statistics.median(r['cpu_s'] for r in runs):.1f}",
                 f"{runs[0]['bytes'] / 1e6:.0f}",
                 f"{anon:.0f}",
                 f"{max(r['maxrss_growth_mb'] for r in runs):.0f}",
@@ -352,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         "case",
         "sink",
         "time [s]",
+        "CPU [s]",
         "archive [MB]",
         "peak RssAnon growth [MB]",
         "ru_maxrss growth [MB]",

@@ -70,12 +70,11 @@ ROW_GROUP_ROWS = 131_072
 ROW_GROUP_BYTES = 16 << 20
 # Metadata files (TSV, JSON) are small and compress well: deflate at zlib's default level.
 META_LEVEL = 6
-# CSV entries are STORED by default. Measured on the benchmark's one-hour session (2 shared
-# cores, benchmarks/bench_export.py): formatting its ~400 MB of CSV takes ~4 s of CPU (split over
-# two threads), and deflating that at level 1 another ~4 s of one core (~95 MB/s, zlib 1.2.13,
-# which Python's zipfile runs in the thread writing the archive), which puts the export well
-# over the 5 s target; stored, it fits. The Parquet copy is the compact one (~1/3 of the CSV).
-# ``csv_deflate=True`` trades time for size.
+# CSV entries are STORED by default. Measured with benchmarks/bench_export.py on its one-hour
+# session (2 shared cores, load ~1-2): stored, the export takes 3.7 s (6.3 s of CPU) and 546 MB;
+# with its ~400 MB of CSV deflated at level 1 (zlib 1.2.13, in the thread writing the archive),
+# 5.8 s (9.8 s of CPU) and 319 MB -- over the 5 s target. The Parquet copy is the compact one
+# (146 MB for both streams). ``csv_deflate=True`` trades the time for the size.
 CSV_DEFLATE_LEVEL = 1
 # Combining a piece and formatting it as CSV (Arrow, without the GIL) runs in this many threads,
 # in order; Parquet row groups are encoded in one more.
