@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -32,6 +33,13 @@ def _sessions(request: Request) -> SessionService:
     return service
 
 
+def _data_dir(request: Request) -> Path:
+    """Where the database (by default) and the recordings live: the console's settings."""
+    data_dir: Path = request.app.state.settings.data_dir
+    return data_dir
+
+
+DataDirDep = Annotated[Path, Depends(_data_dir)]
 SessionsDep = Annotated[SessionService, Depends(_sessions)]
 ReachingDep = Annotated[ReachingService, Depends(_reaching)]
 SystemDep = Annotated[VergenceSystem, Depends(_system)]

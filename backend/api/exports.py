@@ -12,25 +12,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel
 
-from backend.api.deps import StoreDep
+from backend.api.deps import DataDirDep, StoreDep
+from backend.api.security import PrincipalDep
+from backend.auth.accounts import Principal
 from backend.export import layout
 from backend.export.archive import ExportArchive, parse_formats, session_archive, study_archive
 from backend.study.store import Store
 
 router = APIRouter(tags=["exports"])
 
-
-def _data_dir(request: Request) -> Path:
-    """Where the recordings live: the console's settings."""
-    data_dir: Path = request.app.state.system.settings.data_dir
-    return data_dir
-
-
-DataDirDep = Annotated[Path, Depends(_data_dir)]
 
 FormatsQuery = Annotated[
     str,
@@ -96,6 +90,13 @@ def build_export(
     return study_archive(store, data_dir, study_id, fmts)
 
 
+def _log(store: Store, who: Principal, what: str, object_id: int, formats: str | None) -> None:
+    """Every export is logged with who and when, once the request is known to be good."""
+    assert who.user is not None  # exports need a staff role
+    names = ",".join(sorted(parse_formats(formats)))
+    store.accounts.log_export(who.user.id, what, object_id, names, who.via)
+
+
 def _stream(archive: ExportArchive) -> StreamingResponse:
     return StreamingResponse(
         iter(archive),
@@ -114,13 +115,19 @@ def _stream(archive: ExportArchive) -> StreamingResponse:
     responses=_ZIP_RESPONSES,
 )
 def export_session(
-    session_id: int, store: StoreDep, data_dir: DataDirDep, formats: FormatsQuery = "csv,parquet"
+    session_id: int,
+    store: StoreDep,
+    data_dir: DataDirDep,
+    who: PrincipalDep,
+    formats: FormatsQuery = "csv,parquet",
 ) -> StreamingResponse:
     """The session's recorded streams (CSV and/or Parquet with JSON sidecars), runs, trials,
     event log, questionnaires, EMG imports and calibration, in the layout of
     ``GET /api/v1/export-format``. A session still running is exported with what it has
     recorded so far (its ``_session.json`` says ``"status": "running"``)."""
-    return _stream(build_export(store, data_dir, session_id=session_id, formats=formats))
+    archive = build_export(store, data_dir, session_id=session_id, formats=formats)
+    _log(store, who, "session", session_id, formats)
+    return _stream(archive)
 
 
 @router.get(
@@ -130,11 +137,17 @@ def export_session(
     responses=_ZIP_RESPONSES,
 )
 def export_study(
-    study_id: int, store: StoreDep, data_dir: DataDirDep, formats: FormatsQuery = "csv,parquet"
+    study_id: int,
+    store: StoreDep,
+    data_dir: DataDirDep,
+    who: PrincipalDep,
+    formats: FormatsQuery = "csv,parquet",
 ) -> StreamingResponse:
     """Every session of the study (as the session export has them), with each participant's
     questionnaires and EMG imports given outside any session."""
-    return _stream(build_export(store, data_dir, study_id=study_id, formats=formats))
+    archive = build_export(store, data_dir, study_id=study_id, formats=formats)
+    _log(store, who, "study", study_id, formats)
+    return _stream(archive)
 
 
 @router.get("/export-format", response_model=ExportFormatOut, summary="The export archive's layout")

@@ -100,3 +100,28 @@ def test_an_export_needs_a_login(served: Served) -> None:
     del served.client.headers["Authorization"]
     r = served.client.get(f"/api/v1/sessions/{served.session_id}/export")
     assert r.status_code == 401 and r.headers["content-type"] == "application/json"
+
+
+def test_every_export_is_logged_with_who_and_when(served: Served) -> None:
+    store = served.client.app.state.store  # type: ignore[attr-defined]
+    assert (
+        served.client.get(
+            f"/api/v1/sessions/{served.session_id}/export", params={"formats": "csv"}
+        ).status_code
+        == 200
+    )
+    assert served.client.get(f"/api/v1/studies/{served.study_id}/export").status_code == 200
+    assert served.client.get("/api/v1/sessions/999/export").status_code == 404  # refused: not logged
+    entries, total = store.accounts.export_log()
+    assert total == 2
+    newest, first = entries
+    assert (first.username, first.what, first.object_id, first.formats, first.via) == (
+        "test-analyst",
+        "session",
+        served.session_id,
+        "csv",
+        "token",
+    )
+    assert (newest.what, newest.object_id, newest.formats) == ("study", served.study_id, "csv,parquet")
+    # The admin reads the log over the API; the analyst may not.
+    assert served.client.get("/api/v1/exports/log").status_code == 403
