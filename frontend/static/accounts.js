@@ -1,7 +1,7 @@
 // Accounts: everyone changes their own password and keeps their own API tokens (a new token is
 // shown once, with an example); admins also make accounts, change roles, disable and enable
 // them, reset passwords, and read the export log.
-import { api, el, fmtDate, showNotice, $ } from "./api.js";
+import { api, copyField, el, fmtDate, showNotice, $ } from "./api.js";
 
 const MIN_PASSWORD = 10;
 const LOG_PAGE = 50;
@@ -13,32 +13,6 @@ let logItems = [];
 let logTotal = 0;
 let shownTokenId = null; // the new token whose secret is on the page
 
-// Copy to the clipboard; on a plain-http address the clipboard API is missing: select instead.
-async function copyField(input, button) {
-  let ok = false;
-  try {
-    if (navigator.clipboard && window.isSecureContext) {
-      await navigator.clipboard.writeText(input.value);
-      ok = true;
-    }
-  } catch {
-    ok = false;
-  }
-  if (!ok) {
-    input.focus();
-    input.select();
-    try {
-      ok = document.execCommand("copy");
-    } catch {
-      ok = false;
-    }
-  }
-  const old = button.textContent;
-  button.textContent = ok ? "Copied ✓" : "Press Ctrl+C";
-  setTimeout(() => {
-    button.textContent = old;
-  }, 2500);
-}
 
 function loginAgain(box, title) {
   showNotice(box, "ok", title, null);

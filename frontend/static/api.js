@@ -221,3 +221,31 @@ export function bindEmergencyStopKeys(stop, keyHint) {
     keyHint.hidden = true;
   });
 }
+
+// Copy to the clipboard; on a plain-http address the clipboard API is missing: select instead.
+export async function copyField(input, button) {
+  let ok = false;
+  try {
+    if (navigator.clipboard && window.isSecureContext) {
+      await navigator.clipboard.writeText(input.value);
+      ok = true;
+    }
+  } catch {
+    ok = false;
+  }
+  if (!ok) {
+    input.focus();
+    input.select();
+    try {
+      ok = document.execCommand("copy");
+    } catch {
+      ok = false;
+    }
+  }
+  const old = button.textContent;
+  button.textContent = ok ? "Copied ✓" : "Press Ctrl+C";
+  setTimeout(() => {
+    button.textContent = old;
+  }, 2500);
+  return ok;
+}

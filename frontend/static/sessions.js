@@ -3,7 +3,7 @@
 // streams, the NASA-TLX questionnaires and EMG imports filed with it, its export, and a
 // one-time questionnaire link for the participant. Clinicians and admins start and end
 // sessions; analysts read and export (the server refuses their changes anyway).
-import { API, api, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, showNotice, $ } from "./api.js";
+import { API, api, copyField, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, showNotice, $ } from "./api.js";
 
 const PAGE = 20; // sessions per "Show more"
 const EVENTS_PAGE = 500; // the API's largest page
@@ -806,33 +806,6 @@ $("#link-form").addEventListener("submit", async (ev) => {
   }
 });
 
-// Copy to the clipboard; on a plain-http address the clipboard API is missing: select instead.
-async function copyField(input, button) {
-  let ok = false;
-  try {
-    if (navigator.clipboard && window.isSecureContext) {
-      await navigator.clipboard.writeText(input.value);
-      ok = true;
-    }
-  } catch {
-    ok = false;
-  }
-  if (!ok) {
-    input.focus();
-    input.select();
-    try {
-      ok = document.execCommand("copy");
-    } catch {
-      ok = false;
-    }
-  }
-  const old = button.textContent;
-  button.textContent = ok ? "Copied ✓" : "Press Ctrl+C";
-  setTimeout(() => {
-    button.textContent = old;
-  }, 2500);
-  return ok;
-}
 $("#copy-link").addEventListener("click", () => copyField($("#link-url"), $("#copy-link")));
 
 document.addEventListener("visibilitychange", () => {
