@@ -20,6 +20,10 @@ from backend.types import (
     ArmState,
     BinocularSample,
     DeviceStatus,
+    EyeCommand,
+    EyeState,
+    Frame,
+    ImuSample,
     MarkerSample,
     PlaneGazeSample,
     Vec3,
@@ -105,3 +109,40 @@ class ArmDevice(Device, Protocol):
     def home_xyz_cm(self) -> Vec3:
         """A safe resting position of the end point."""
         ...
+
+
+@runtime_checkable
+class EyeCamera(Device, Protocol):
+    """The camera inside the bionic eye. ``poll`` returns the frames since the last call
+    (a slow consumer may get only the newest: frames are large), oldest first."""
+
+    width_px: int
+    height_px: int
+
+    def poll(self) -> Sequence[Frame]: ...
+
+
+@runtime_checkable
+class ImuSource(Device, Protocol):
+    """An inertial unit on the eye's base (gyro and accelerometer), polled like a gaze source."""
+
+    def poll(self) -> Sequence[ImuSample]: ...
+
+
+@runtime_checkable
+class EyeDevice(Device, Protocol):
+    """The 3-DOF spherical parallel mechanism that orients the eye's camera (paper 002).
+
+    Same contract as an arm: ``send`` never blocks and returns the command as clamped to the
+    mechanism's workspace and speed limit; ``stop`` works from any thread and holds the eye
+    until ``resume``."""
+
+    max_speed_rad_s: float
+
+    def send(self, cmd: EyeCommand) -> EyeCommand: ...
+
+    def stop(self) -> None: ...
+
+    def resume(self) -> None: ...
+
+    def state(self) -> EyeState: ...

@@ -194,3 +194,59 @@ class DeviceStatus:
     rate_hz: float = 0.0
     detail: str = ""
     extra: dict[str, float] = field(default_factory=dict)
+
+
+# -- the bionic eye (paper 002) ------------------------------------------------------------
+# The eye's orientation is a rotation of its camera about the SPM's centre O, as the angles
+# (rad) about the camera-fixed axes of the paper's Fig. 3 / eq. (13): ``pan`` about the
+# vertical z-axis (left/right), ``tilt`` about the transverse y-axis (up/down), ``roll`` about
+# the optical x-axis (torsion). R = Rz(pan) @ Ry(tilt) @ Rx(roll); all zero looks straight ahead
+# along the base's +x axis.
+
+
+class EyeAngles(NamedTuple):
+    pan_rad: float
+    tilt_rad: float
+    roll_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """An IMU on the eye's (mobile) base: angular velocity and specific force, in the base frame."""
+
+    t_s: float
+    gyro_rad_s: Vec3
+    accel_m_s2: Vec3
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Frame:
+    """One camera image: ``image`` is H x W x 3 uint8 in BGR order (OpenCV's), never written to."""
+
+    t_s: float
+    image: object  # numpy.ndarray; typed loosely so that backend.types needs no NumPy import
+    frame_index: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class EyeCommand:
+    """A set-point for the eye: the camera orientation relative to the base, with a speed limit.
+
+    ``send`` returns the command actually sent, clamped to the SPM's reachable, non-singular
+    workspace and its speed limit."""
+
+    t_s: float
+    angles: EyeAngles
+    max_speed_rad_s: float = 6.0
+
+
+@dataclass(frozen=True, slots=True)
+class EyeState:
+    """What the eye reports: its orientation (from the motors through the SPM's forward
+    kinematics), the three motor angles, and whether it is moving or stopped."""
+
+    t_s: float
+    angles: EyeAngles
+    motor_rad: tuple[float, float, float]
+    moving: bool
+    stopped: bool = False
