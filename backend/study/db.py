@@ -42,7 +42,12 @@ log = logging.getLogger(__name__)
 # The modules whose import registers tables on Base.metadata (migrations and autogenerate
 # import them). Append a module here when it defines tables, and add a migration for them
 # (`make migration MSG="..."`). A listed module that does not exist yet is skipped.
-TABLE_MODULES: tuple[str, ...] = ("backend.study.store", "backend.study.sessions", "backend.auth.accounts")
+TABLE_MODULES: tuple[str, ...] = (
+    "backend.study.store",
+    "backend.study.sessions",
+    "backend.auth.accounts",
+    "backend.study.cameras",
+)
 
 # Constraint names are part of the schema a migration refers to: fixed by convention, the same
 # on SQLite and PostgreSQL (instead of each back end's own default names). "ix" is SQLAlchemy's

@@ -21,6 +21,7 @@ from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from backend.auth.accounts import AccountStore
 from backend.errors import ConflictError, InputDataError, NotFoundError
+from backend.study.cameras import CameraCalibrationStore
 from backend.study.db import Base as _Base
 from backend.study.db import connect, create_schema, utcnow
 from backend.study.emg import EmgAnalysis, downsample
@@ -207,6 +208,7 @@ class Store:
         self._session = sessionmaker(self.engine, expire_on_commit=False)
         self.sessions = SessionStore(self._session)
         self.accounts = AccountStore(self._session)
+        self.cameras = CameraCalibrationStore(self._session)
 
     def close(self) -> None:
         self.engine.dispose()
