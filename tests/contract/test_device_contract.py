@@ -229,3 +229,119 @@ def test_plane_gaze_source_poll_without_new_data_is_empty(plane_gaze_rig: Rig) -
     plane_gaze_rig.advance(0.1)
     source.poll()
     assert list(source.poll()) == []
+
+
+# -- the bionic eye (paper 002): the SPM, its camera and the base's IMU ---------------------------
+# (imported here to keep this block self-contained at the end of the file)
+from backend.devices import EyeCamera, EyeDevice, ImuSource  # noqa: E402
+from backend.tracking import spm  # noqa: E402
+from backend.types import EyeAngles, EyeCommand  # noqa: E402
+from sim.eye.devices import SimEyeRig, build_sim_eye  # noqa: E402
+from sim.eye.world import EyeWorldConfig  # noqa: E402
+
+
+@pytest.fixture(params=["sim-eye"])
+def eye_rigs(request: pytest.FixtureRequest) -> Iterator[SimEyeRig]:
+    rig = build_sim_eye(EyeWorldConfig(render=False))  # images are tested in tests/sim/test_eye_world.py
+    yield rig
+    rig.close()
+
+
+def _eye_rig(rigs: SimEyeRig, device: object) -> Rig:
+    world = rigs.world
+    return Rig(device, lambda dt: world.advance_to(world.clock.now() + dt), world.clock.now)
+
+
+def test_eye_devices_implement_their_protocols(eye_rigs: SimEyeRig) -> None:
+    assert isinstance(eye_rigs.eye, EyeDevice)
+    assert isinstance(eye_rigs.camera, EyeCamera)
+    assert isinstance(eye_rigs.imu, ImuSource)
+    for d in (eye_rigs.eye, eye_rigs.camera, eye_rigs.imu):
+        _lifecycle(d)
+
+
+def test_eye_send_returns_the_command_actually_sent(eye_rigs: SimEyeRig) -> None:
+    rig = _eye_rig(eye_rigs, eye_rigs.eye)
+    eye: EyeDevice = rig.device
+    inside = EyeAngles(0.2, -0.1, 0.05)
+    sent = eye.send(EyeCommand(rig.now(), inside, 2.0))
+    assert sent.angles == pytest.approx(inside)
+    assert sent.max_speed_rad_s == 2.0
+    clamped = eye.send(EyeCommand(rig.now(), EyeAngles(3.0, -3.0, 3.0), 1e6))
+    assert spm.in_workspace(eye_rigs.eye.params, clamped.angles)
+    assert clamped.max_speed_rad_s <= eye.max_speed_rad_s
+
+
+def test_eye_reaches_a_target_without_exceeding_the_speed_limit(eye_rigs: SimEyeRig) -> None:
+    rig = _eye_rig(eye_rigs, eye_rigs.eye)
+    eye: EyeDevice = rig.device
+    target = EyeAngles(-0.4, 0.3, 0.1)
+    speed = 1.5
+    eye.send(EyeCommand(rig.now(), target, speed))
+    prev = eye.state()
+    peak = 0.0
+    for _ in range(300):  # 0.6 s
+        rig.advance(0.002)
+        s = eye.state()
+        step = math.dist(s.angles, prev.angles)
+        peak = max(peak, step / (s.t_s - prev.t_s))
+        prev = s
+    assert prev.angles == pytest.approx(target, abs=0.005)
+    assert not prev.moving
+    assert all(math.isfinite(m) for m in prev.motor_rad)
+    assert peak <= speed * 1.1, f"measured {peak:.2f} rad/s against a {speed} rad/s limit"
+
+
+def test_eye_stop_holds_and_latches_until_resume(eye_rigs: SimEyeRig) -> None:
+    rig = _eye_rig(eye_rigs, eye_rigs.eye)
+    eye: EyeDevice = rig.device
+    eye.send(EyeCommand(rig.now(), EyeAngles(0.5, 0.0, 0.0), 1.0))
+    rig.advance(0.2)
+    eye.stop()
+    held = eye.state().angles
+    eye.send(EyeCommand(rig.now(), EyeAngles(-0.3, 0.2, 0.0), 6.0))  # ignored while stopped
+    rig.advance(0.5)
+    s = eye.state()
+    assert s.stopped and s.angles == pytest.approx(held, abs=0.01)
+    eye.resume()
+    eye.send(EyeCommand(rig.now(), EyeAngles(-0.3, 0.2, 0.0), 6.0))
+    rig.advance(0.8)
+    assert eye.state().angles == pytest.approx((-0.3, 0.2, 0.0), abs=0.005)
+
+
+def test_eye_camera_delivers_frames_at_its_rate_in_strictly_increasing_time(eye_rigs: SimEyeRig) -> None:
+    rig = _eye_rig(eye_rigs, eye_rigs.camera)
+    camera: EyeCamera = rig.device
+    camera.poll()
+    frames = []
+    for _ in range(20):
+        rig.advance(0.05)
+        frames += list(camera.poll())
+    times = [f.t_s for f in frames]
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert len(frames) == pytest.approx(eye_rigs.camera.nominal_rate_hz * 1.0, abs=2)
+    assert times[-1] <= rig.now() + 1e-9, "no frame from the future"
+    for f in frames:
+        image = f.image
+        assert image.shape == (camera.height_px, camera.width_px, 3) and image.dtype.name == "uint8"  # type: ignore[attr-defined]
+    rig.advance(0.1)
+    camera.poll()
+    assert list(camera.poll()) == []
+
+
+def test_imu_delivers_at_its_rate_in_strictly_increasing_time(eye_rigs: SimEyeRig) -> None:
+    rig = _eye_rig(eye_rigs, eye_rigs.imu)
+    imu: ImuSource = rig.device
+    imu.poll()
+    samples = []
+    for _ in range(20):
+        rig.advance(0.05)
+        samples += list(imu.poll())
+    times = [s.t_s for s in samples]
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert len(samples) == pytest.approx(eye_rigs.imu.nominal_rate_hz * 1.0, rel=0.02)
+    assert times[-1] <= rig.now() + 1e-9
+    assert all(math.isfinite(v) for s in samples for v in (*s.gyro_rad_s, *s.accel_m_s2))
+    rig.advance(0.1)
+    imu.poll()
+    assert list(imu.poll()) == []
