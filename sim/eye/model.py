@@ -397,6 +397,7 @@ class EyeScene:
     drive_right: tuple[int, ...]
     target_mocap: int
     target_site: int
+    torso_geom: int
     eye_site: int
     imu_site: int
     camera: int
@@ -445,6 +446,7 @@ def build_eye_model(p: EyeSceneParams | None = None) -> EyeScene:
         drive_right=tuple(aid(f"drive_R{i}") for i in range(WHEELS_PER_SIDE)),
         target_mocap=int(model.body_mocapid[target_body]),
         target_site=sid("target_centre"),
+        torso_geom=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "torso")),
         eye_site=sid("eye_centre"),
         imu_site=sid("imu"),
         camera=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "eye_cam")),

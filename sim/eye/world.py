@@ -156,6 +156,8 @@ class FrameTruth:
     # centre]; NaN when it is behind the camera.
     target_px: tuple[float, float]
     in_image: bool
+    # The bounding box (left, top, w, h) [px] of the target's projected torso (its shirt's front).
+    target_box_px: tuple[float, float, float, float]
     eye: EyeAngles
     base_rpy_rad: tuple[float, float, float]
 
@@ -419,6 +421,20 @@ class EyeWorld:
         v = (self.height_px - 1) / 2.0 - self.fx_px * float(yc) / depth
         return u, v, True
 
+    def _torso_box_px(self) -> tuple[float, float, float, float]:
+        g = self.scene.torso_geom
+        pos, rot = self.data.geom_xpos[g], self.data.geom_xmat[g].reshape(3, 3)
+        half = self.model.geom_size[g]
+        corners = [
+            pos + rot @ (half * np.array([sx, sy, sz])) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)
+        ]
+        pts = [self._project(c) for c in corners]
+        us = [p[0] for p in pts if p[2]]
+        vs = [p[1] for p in pts if p[2]]
+        if len(us) < 8:
+            return (math.nan, math.nan, math.nan, math.nan)
+        return (min(us), min(vs), max(us) - min(us), max(vs) - min(vs))
+
     def truth(self, frame_index: int) -> FrameTruth | None:
         """The truth at a frame's exposure (kept for the last 10 000 frames)."""
         with self.lock:
@@ -489,6 +505,7 @@ class EyeWorld:
             arrival,
             (u, v),
             inside,
+            self._torso_box_px(),
             EyeAngles(float(q[0]), float(q[1]), float(q[2])),
             rpy_of(self.data.xmat[self.scene.base_body]),
         )
