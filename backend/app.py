@@ -15,6 +15,7 @@ from sqlalchemy.exc import DataError
 from backend.api import (
     auth,
     calibration,
+    cameras,
     control,
     devices,
     emg,
@@ -136,6 +137,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         devices,
         participants,
         calibration,
+        cameras,
         control,
         sim,
         reaching,

@@ -256,7 +256,10 @@ def _gray(image: ArrayLike, index: int) -> NDArray[np.uint8]:
 def detect_chessboard(gray: NDArray[np.uint8], pattern_size: tuple[int, int]) -> FloatArray | None:
     """The inner corners (N, 2) refined to sub-pixel, or None if the whole board was not found."""
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-    found, corners = cv2.findChessboardCorners(gray, pattern_size, flags=flags)
+    try:
+        found, corners = cv2.findChessboardCorners(gray, pattern_size, flags=flags)
+    except cv2.error:  # e.g. a picture too small for the detector's thresholds: no board in it
+        return None
     if not found or corners is None:
         return None
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 60, 1e-4)
