@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     from backend.runtime import reach_cli
 
     reach_cli.register(sub)
+    from backend.runtime import eye_cli
+
+    eye_cli.register(sub)
     from backend.gaze import cli as gaze_cli
 
     gaze_cli.register(sub)

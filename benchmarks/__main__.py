@@ -13,6 +13,7 @@ BENCHMARKS = (
     "benchmarks.bench_subroutines",
     "benchmarks.bench_ingest",
     "benchmarks.bench_export",
+    "benchmarks.bench_eye",
 )
 
 

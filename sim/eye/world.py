@@ -160,6 +160,8 @@ class FrameTruth:
     target_box_px: tuple[float, float, float, float]
     eye: EyeAngles
     base_rpy_rad: tuple[float, float, float]
+    # The unit vector from the eye's centre to the target's torso centre, in the world frame.
+    target_dir_world: tuple[float, float, float]
 
 
 def rpy_of(xmat: FloatArray) -> tuple[float, float, float]:
@@ -421,6 +423,11 @@ class EyeWorld:
         v = (self.height_px - 1) / 2.0 - self.fx_px * float(yc) / depth
         return u, v, True
 
+    def _target_direction(self) -> tuple[float, float, float]:
+        d = self.data.site_xpos[self.scene.target_site] - self.data.site_xpos[self.scene.eye_site]
+        d = d / float(np.linalg.norm(d))
+        return float(d[0]), float(d[1]), float(d[2])
+
     def _torso_box_px(self) -> tuple[float, float, float, float]:
         g = self.scene.torso_geom
         pos, rot = self.data.geom_xpos[g], self.data.geom_xmat[g].reshape(3, 3)
@@ -508,6 +515,7 @@ class EyeWorld:
             self._torso_box_px(),
             EyeAngles(float(q[0]), float(q[1]), float(q[2])),
             rpy_of(self.data.xmat[self.scene.base_body]),
+            self._target_direction(),
         )
         self._truth_order.append(index)
         while len(self._truth_order) > 10_000:
