@@ -54,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     from backend.auth import cli as users_cli
 
     users_cli.register(sub)
+    from backend.tracking import track_cli
+
+    track_cli.register(sub)
     return parser
 
 
