@@ -14,6 +14,7 @@ BENCHMARKS = (
     "benchmarks.bench_ingest",
     "benchmarks.bench_export",
     "benchmarks.bench_eye",
+    "benchmarks.bench_tracking",
 )
 
 
