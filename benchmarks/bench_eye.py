@@ -13,7 +13,9 @@ lens makes 30 px half that angle, so the 15 px column is the closer comparison.
 
 - truth tracker (the target's true projection, a perfect tracker): ``--seeds`` courses, no images
   rendered;
-- particle filter (paper 002's SKL spatiogram tracker) on the rendered frames: the first seed.
+- particle filter (paper 002's SKL spatiogram tracker) on the rendered frames: the first seed,
+  with ``ParticleFilterLocator``'s two changes to the tracker's defaults (no light normalisation,
+  fixed HSV bins; see there why), and once more with VOR on and the defaults unchanged.
 
 Reference: the paper's 98.37 % within 30 px with VOR; the target here: >= 99 % with VOR and a
 measured improvement over VOR off (share and RMS). Real-time factor: simulated / wall seconds of
@@ -33,6 +35,7 @@ import os
 import numpy as np
 
 from backend.runtime.eye_cli import PAPER_SHARE_PCT, TARGET_SHARE_PCT, EyeRun, run_sim_eye
+from backend.runtime.eye_loop import TRACKER_OVERRIDES
 
 
 def _row(r: EyeRun) -> str:
@@ -88,6 +91,16 @@ def main() -> int:
             print(_row(r), flush=True)
             if r.lost_frames:
                 print(f"     particle filter lost the target on {r.lost_frames} frames")
+        # The same run with the tracker's own defaults (ParticleFilterLocator changes two of them).
+        from backend.tracking.particle_filter import TrackerConfig
+
+        d = run_sim_eye(
+            args.seconds, vor=True, tracker="pf", seed=args.seeds[0], tracker_config=TrackerConfig()
+        )
+        print(
+            f"     with TrackerConfig() unchanged (not {TRACKER_OVERRIDES}): VOR on {d.share_within():.2f} % within "
+            f"30 px, lost on {d.lost_frames} of {d.frames} frames, RMS {d.rms_px():.1f} px"
+        )
 
     def pooled(sel: list[EyeRun]) -> tuple[float, float, float]:
         within = sum(r.share_within() * r.frames for r in sel) / sum(r.frames for r in sel)

@@ -129,13 +129,15 @@ def run_sim_eye(
     tracker: str = "truth",
     seed: int = 0,
     render: bool | None = None,
+    tracker_config: Any = None,
     servo_gains: ServoGains | None = None,
     vor_params: VorParameters | None = None,
     world_config: Any = None,
     threshold_px: float = THRESHOLD_PX,
     settle_s: float = SETTLE_S,
 ) -> EyeRun:
-    """One closed-loop run in simulated time (see the module docstring)."""
+    """One closed-loop run in simulated time (see the module docstring). ``tracker_config``: a
+    ``TrackerConfig`` for the particle filter (default: ``ParticleFilterLocator``'s)."""
     from backend.runtime.eye_loop import (
         EyeLoop,
         ParticleFilterLocator,
@@ -167,7 +169,7 @@ def run_sim_eye(
                 return None
             return truth.target_box_px
 
-        pf = ParticleFilterLocator(initial_box, seed=seed)
+        pf = ParticleFilterLocator(initial_box, config=tracker_config, seed=seed)
         locator = pf
     else:
 

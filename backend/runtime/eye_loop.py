@@ -31,7 +31,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -50,6 +50,8 @@ log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 Box = tuple[float, float, float, float]
+# What ``ParticleFilterLocator`` changes in the tracker's defaults (see there).
+TRACKER_OVERRIDES: dict[str, Any] = {"normalise_light": False, "codebook": 0}
 
 
 # -- where the target is in a frame --------------------------------------------------------------
@@ -78,12 +80,18 @@ class ParticleFilterLocator:
     """Paper 002's SKL spatiogram particle filter (``SpatiogramTracker``), initialised on the first
     frame from a box given by ``initial_box`` (the operator's or a detector's selection).
 
-    ``normalise_light`` is off unless a config says otherwise: it rescales each frame's brightness
-    to the first frame's to cope with illumination changes, but on a camera that turns between sky
-    and ground the frame's mean brightness changes with the view, not the light, and the rescaled
-    colours no longer match the template (measured in the simulator: the target was lost within
-    three frames of the eye's first 0.1 rad saccade; with it off, held). A camera with a fixed
-    exposure under constant light needs no normalisation."""
+    Unless a config is given, two of the tracker's defaults are changed for a camera that turns
+    with the eye (``TRACKER_OVERRIDES``), both measured in the simulator (seed 0, VOR on, 60 s):
+
+    - ``normalise_light=False``: the normalisation rescales each frame's brightness to the first
+      frame's to cope with illumination changes, but when the camera turns between sky and ground
+      the mean brightness changes with the view, not the light, and the rescaled colours no longer
+      match the template: the target was lost within three frames of the eye's first 0.1 rad turn.
+      A camera with a fixed exposure under constant light needs no normalisation.
+    - ``codebook=0`` (fixed HSV bins instead of a 32-colour codebook fitted to the first frame):
+      with the fitted codebook the similarity decayed after ~20 s and the target was declared lost
+      on 1099 of 1739 frames although it stayed in view; with fixed bins it was never lost
+      (seeds 0-2)."""
 
     name = "pf"
 
@@ -97,9 +105,11 @@ class ParticleFilterLocator:
         from backend.tracking.particle_filter import SpatiogramTracker, TrackerConfig
 
         self._initial_box = initial_box
-        self._tracker = SpatiogramTracker(config or TrackerConfig(seed=seed, normalise_light=False))
+        self._tracker = SpatiogramTracker(config or TrackerConfig(seed=seed, **TRACKER_OVERRIDES))
         self._started = False
         self.lost_frames = 0
+        # The tracker's latest box (left, top, width, height) [px], for the console's camera view.
+        self.last_box: Box | None = None
 
     def locate(self, frame: Frame) -> tuple[float, float] | None:
         image = np.asarray(frame.image)
@@ -109,12 +119,15 @@ class ParticleFilterLocator:
                 return None
             self._tracker.init(image, box)
             self._started = True
+            self.last_box = box
             left, top, w, h = box
             return left + (w - 1) / 2.0, top + (h - 1) / 2.0
         result = self._tracker.update(image)
         if result.lost:
             self.lost_frames += 1
+            self.last_box = None
             return None
+        self.last_box = result.box
         left, top, w, h = result.box
         return left + (w - 1) / 2.0, top + (h - 1) / 2.0
 
