@@ -20,6 +20,7 @@ from backend.api import (
     devices,
     emg,
     exports,
+    eye,
     pages,
     participants,
     reaching,
@@ -40,6 +41,7 @@ from backend.errors import (
     VergenceError,
 )
 from backend.gaze.detection import warm_up
+from backend.runtime.eye_service import EyeService
 from backend.runtime.reaching import ReachingService
 from backend.runtime.sessions import SessionService
 from backend.runtime.system import VergenceSystem
@@ -77,6 +79,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
             store, settings.reaching, time_scale=settings.sim.time_scale
         )
         app.state.sessions = session_service = SessionService(store, system, settings.data_dir)
+        app.state.eye = eye_service = EyeService(time_scale=settings.sim.time_scale)
         app.state.viser_port = None
         scene_server = None
         try:
@@ -97,6 +100,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         finally:
             reaching_service.close()
             session_service.close()
+            eye_service.close()
             system.close()
             if scene_server is not None:
                 scene_server.stop()
@@ -145,6 +149,7 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         tlx,
         emg,
         exports,
+        eye,
     ):
         app.include_router(module.router, prefix="/api/v1", dependencies=[Depends(authorize)])
     app.include_router(pages.router)

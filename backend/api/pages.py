@@ -36,6 +36,7 @@ _PAGES = {
     "/tlx": ("tlx.html", "tlx"),
     "/reaching": ("reaching.html", "reaching"),
     "/emg": ("emg.html", "emg"),
+    "/eye": ("eye.html", "eye"),
     "/eye/camera": ("camera_calibration.html", "eye"),
     "/sessions": ("sessions.html", "sessions"),
     "/accounts": ("accounts.html", "accounts"),

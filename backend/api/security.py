@@ -60,6 +60,7 @@ ACCESS: dict[tuple[str, str], Access] = {
     # make the robot safer, so it needs neither a login nor a CSRF token.
     ("POST", f"{API}/control/estop"): Access.PUBLIC,
     ("POST", f"{API}/reaching/estop"): Access.PUBLIC,
+    ("POST", f"{API}/eye/estop"): Access.PUBLIC,
     ("GET", f"{API}/auth/me"): Access.ANY,
     ("POST", f"{API}/auth/logout"): Access.ANY,
     ("GET", f"{API}/tlx/scales"): Access.PARTICIPANT,
