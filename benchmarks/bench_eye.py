@@ -90,7 +90,9 @@ def main() -> int:
             pf_runs.append(r)
             print(_row(r), flush=True)
             if r.lost_frames:
-                print(f"     particle filter lost the target on {r.lost_frames} frames")
+                print(
+                    f"     particle filter lost the target on {r.lost_frames} of the run's {len(r.rows)} frames"
+                )
         # The same run with the tracker's own defaults (ParticleFilterLocator changes two of them).
         from backend.tracking.particle_filter import TrackerConfig
 
@@ -99,7 +101,7 @@ def main() -> int:
         )
         print(
             f"     with TrackerConfig() unchanged (not {TRACKER_OVERRIDES}): VOR on {d.share_within():.2f} % within "
-            f"30 px, lost on {d.lost_frames} of {d.frames} frames, RMS {d.rms_px():.1f} px"
+            f"30 px, target lost on {d.lost_frames} of the run's {len(d.rows)} frames, RMS {d.rms_px():.1f} px"
         )
 
     def pooled(sel: list[EyeRun]) -> tuple[float, float, float]:

@@ -267,7 +267,7 @@ def format_table(runs: list[EyeRun]) -> str:
         if r.tracker == "pf":
             lines.append(
                 f"     by the tracker's own measurement: {r.share_within(measured=True):.2f}% within "
-                f"{thr:g} px; target lost on {r.lost_frames} frames"
+                f"{thr:g} px; target lost on {r.lost_frames} of the run's {len(r.rows)} frames"
             )
     return "\n".join(lines)
 
