@@ -6,6 +6,7 @@ import logging
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import Depends, FastAPI, Request
 from fastapi.responses import JSONResponse
@@ -81,6 +82,9 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         app.state.sessions = session_service = SessionService(store, system, settings.data_dir)
         app.state.eye = eye_service = EyeService(time_scale=settings.sim.time_scale)
         app.state.viser_port = None
+        app.state.eye_viser_port = None
+        eye_server: Any = None
+        eye_view: Any = None
         scene_server = None
         try:
             if start_threads:
@@ -90,12 +94,17 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
             else:
                 system.open()
             if settings.server.enable_viser:
-                from backend.view3d.live import start_live_view  # Viser only where the console runs
+                from backend.view3d.eye_view import start_eye_view  # Viser only where the console runs
+                from backend.view3d.live import start_live_view
 
                 scene_server = start_live_view(
                     system, settings.server.host, settings.server.viser_port, reaching_service
                 )
                 app.state.viser_port = scene_server.get_port()
+                eye_server, eye_view = start_eye_view(
+                    eye_service, settings.server.host, settings.server.eye_viser_port
+                )
+                app.state.eye_viser_port = eye_server.get_port()
             yield
         finally:
             reaching_service.close()
@@ -104,6 +113,10 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
             system.close()
             if scene_server is not None:
                 scene_server.stop()
+            if eye_view is not None:
+                eye_view.stop()
+            if eye_server is not None:
+                eye_server.stop()
             store.close()
 
     app = FastAPI(

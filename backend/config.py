@@ -55,6 +55,8 @@ class ServerSettings(BaseModel):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     viser_port: int = Field(8080, ge=0, le=65535)
+    # The bionic eye's 3-D view (its own Viser server: a course of metres, not a table top).
+    eye_viser_port: int = Field(8081, ge=0, le=65535)
     enable_viser: bool = True
 
 

@@ -45,9 +45,9 @@ _PAGES = {
 _PARTICIPANT_PAGES = frozenset({"/tlx"})
 
 
-def viser_url(request: Request) -> str | None:
-    """The 3-D view's address as this browser reaches it (Viser serves on its own port)."""
-    port: int | None = request.app.state.viser_port
+def viser_url(request: Request, which: str = "viser_port") -> str | None:
+    """A 3-D view's address as this browser reaches it (Viser serves on its own port)."""
+    port: int | None = getattr(request.app.state, which, None)
     if port is None:
         return None
     return f"{request.url.scheme}://{request.url.hostname}:{port}/"
@@ -81,7 +81,12 @@ def _make_page(path: str, template: str, page: str) -> Callable[..., Response]:
         return templates.TemplateResponse(
             request,
             template,
-            {"page": page, "viser_url": viser_url(request), "participant_id": participant_id, "who": who},
+            {
+                "page": page,
+                "viser_url": viser_url(request, "eye_viser_port" if page == "eye" else "viser_port"),
+                "participant_id": participant_id,
+                "who": who,
+            },
         )
 
     return handler

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from tests.browser import flow
-from tests.browser.conftest import ServedApp, api_request
+from tests.browser.conftest import ServedApp, api_request, free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -23,7 +23,12 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     settings = Settings(
         data_dir=tmp_path_factory.mktemp("vergence-eye"),
         sim={"arm_model": "builtin"},
-        server={"host": "127.0.0.1", "enable_viser": False},
+        server={
+            "host": "127.0.0.1",
+            "enable_viser": True,
+            "viser_port": free_port(),
+            "eye_viser_port": free_port(),
+        },
     )
     with ServedApp(create_app(settings, start_threads=False)) as served:
         yield served.url
@@ -46,6 +51,7 @@ def test_the_eye_tracks_live_and_the_emergency_stop_holds_it(console: str, page:
     page.wait_for_function(
         "() => document.querySelectorAll('#err-plot polyline').length === 2", timeout=30_000
     )
+    flow.check_view3d(page)  # the eye's own 3-D view (base, eye, frustum, person) is embedded
     state = api_request(console, "/eye/state")
     assert state["running"] and state["tracker"] == "pf" and state["vor"] is True
     assert state["share_within_px"] is not None and state["share_within_px"] > 0.9
