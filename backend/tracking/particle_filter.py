@@ -7,7 +7,10 @@ One frame:
 
 1. **Predict.** Every particle moves by a random walk of standard deviation
    ``pos_sigma * sqrt(w h)`` (the current box's size, so the spread scales with the
-   target), ``scale_sigma`` in log-scale and ``aspect_sigma`` in ``a``; a share
+   target), ``scale_sigma`` in log-scale and ``aspect_sigma`` in ``a`` (both small: a
+   colour likelihood is flat in scale, and a wider scale walk lets the box collapse onto a
+   part of the target; 0.01 per frame still follows a target that grows or shrinks by
+   about 1 % a frame); a share
    ``velocity_share`` also moves by the estimate's recent velocity (constant velocity;
    the rest are a pure random walk, so a target that stops or turns is not lost), and a
    share ``wide_share`` takes ``wide_factor`` times the spread (fast motion). With
@@ -23,9 +26,11 @@ One frame:
    highest for a box shrunk inside the target (no background in it), so scale would
    collapse; the ring term penalises a box whose surroundings still look like the target,
    and a box that takes in background.
-3. **Estimate.** The weighted mean of the particles within half a box of the best one (a
-   mean over all particles falls between two modes); if the best single particle scores
-   higher than that mean box, the best particle is the estimate.
+3. **Estimate.** The weighted mean (x, y, s, a) of the particles within half a box of the
+   best one (a mean over all particles falls between two modes). Taking the best single
+   particle instead (``estimate="best"``, when it scores higher than the mean box) follows
+   the noise of the similarity: on real video its box jitters and, frame by frame, shrinks
+   onto the most distinctive part of the target.
 4. **Resample.** Systematic resampling, every frame.
 5. **Template update, with a guard.** When the estimate's similarity is at least
    ``update_ratio`` of its running typical value, the template moves a fraction
@@ -95,13 +100,14 @@ class TrackerConfig:
     ring_margin: float = 0.25  # ring width, times sqrt(w h)
     background_rate: float = 0.2
     pos_sigma: float = 0.15
-    scale_sigma: float = 0.03
-    aspect_sigma: float = 0.01
+    scale_sigma: float = 0.01
+    aspect_sigma: float = 0.003
     max_aspect: float = 0.35  # |a| limit: the aspect ratio changes at most exp(2 * 0.35) = 2x
     velocity_share: float = 0.6
     velocity_smoothing: float = 0.5
     wide_share: float = 0.15
     wide_factor: float = 3.0
+    estimate: str = "mean"  # "mean": the local weighted mean; "best": that or the best particle if better
     layers: int = 1
     layer_spread: float = 2.0
     min_scale: float = 0.2
@@ -345,7 +351,7 @@ class SpatiogramTracker:
             np.array([wn @ p.x]), np.array([wn @ p.y]), np.array([wn @ p.s]), np.array([wn @ p.a])
         )
         r_mean, q_mean = self._score(f, mean)
-        if q[best] > q_mean[0]:
+        if cfg.estimate == "best" and q[best] > q_mean[0]:
             return _Estimate(
                 float(p.x[best]), float(p.y[best]), float(p.s[best]), float(p.a[best]), float(rho[best])
             )

@@ -29,7 +29,7 @@ def _track(seq: Sequence, config: TrackerConfig | None = None) -> tuple[np.ndarr
 
 @pytest.mark.parametrize(("kind", "seed"), [("plain", 1), ("scale", 2), ("illumination", 3), ("deform", 4)])
 def test_follows_the_target(kind: str, seed: int) -> None:
-    seq = make_sequence(kind, seed=seed, n_frames=60, size=SIZE, obj=OBJ)
+    seq = make_sequence(kind, seed=seed, n_frames=80, size=SIZE, obj=OBJ)
     boxes, lost = _track(seq)
     err = centre_error(boxes, seq.truth)
     size = np.sqrt(seq.truth[:, 2] * seq.truth[:, 3])
@@ -39,7 +39,7 @@ def test_follows_the_target(kind: str, seed: int) -> None:
 
 
 def test_scale_follows_growth_and_shrinking() -> None:
-    seq = make_sequence("scale", seed=5, n_frames=60, size=SIZE, obj=OBJ)
+    seq = make_sequence("scale", seed=5, n_frames=90, size=SIZE, obj=OBJ)  # about 1 % per frame
     boxes, _ = _track(seq)
     true_size = np.sqrt(seq.truth[:, 2] * seq.truth[:, 3])
     est_size = np.sqrt(boxes[:, 2] * boxes[:, 3])
@@ -61,7 +61,7 @@ def test_recovers_after_a_full_occlusion() -> None:
 
 
 def test_grey_frames() -> None:
-    seq = make_sequence("gray", seed=7, n_frames=60, size=SIZE, obj=OBJ)
+    seq = make_sequence("gray", seed=7, n_frames=90, size=SIZE, obj=OBJ)
     assert seq.frames[0].ndim == 2
     boxes, _ = _track(seq)
     assert np.mean(iou(boxes, seq.truth) >= 0.5) >= 0.8
