@@ -42,8 +42,10 @@ One frame:
    lost: each frame then also scans the whole frame on a grid of boxes at three scales with
    a coarse spatiogram, re-scores the best few with the full one, and restarts the
    particles on the best box once it scores at least ``found_ratio`` of the typical value;
-   meanwhile the particles coast on the last velocity (decaying) and spread further
-   frame by frame.
+   meanwhile the particles spread further frame by frame, and the box reported coasts from
+   the last confident estimate on its velocity (decaying by 0.8 a frame), as a target
+   hidden by an occluder usually goes on moving. The velocity (for prediction and
+   coasting) is learnt from confident estimates only.
 
 Colour: by default the bins are a codebook fitted to the first frame (``fit_codebook``:
 k-means in CIE Lab with the lightness at half weight, over pixels of the target and its
@@ -91,7 +93,7 @@ class TrackerConfig:
     colour: ColourBins | None = None  # None: a fitted codebook (colour) or gray_bins (grey)
     codebook: int = 32
     lightness_weight: float = 0.5
-    gray_bins: int = 16
+    gray_bins: int = 32
     samples: int = DEFAULT_SAMPLES
     kernel: Kernel = "taper"
     cov_floor: float = DEFAULT_COV_FLOOR
@@ -170,8 +172,9 @@ def is_gray(frame: NDArray[np.uint8]) -> bool:
 
 
 def _brightness(frame: NDArray[np.uint8]) -> float:
-    """The median intensity of the frame (all channels, every 4th pixel and row)."""
-    return float(np.median(frame[::4, ::4]))
+    """The median intensity of the frame (all channels, on a grid of about 5000 pixels)."""
+    step = max(2, int(math.sqrt(frame.shape[0] * frame.shape[1] / 5000.0)))
+    return float(np.median(frame[step // 2 :: step, step // 2 :: step]))
 
 
 def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
@@ -247,7 +250,8 @@ class SpatiogramTracker:
         self._brightness0 = _brightness(f)
         n = cfg.particles
         self._p = _Particles(np.full(n, cx), np.full(n, cy), np.zeros(n), np.zeros(n))
-        self.est = _Estimate(cx, cy, 0.0, 0.0, 1.0)
+        self.est = self.good = self.coast = _Estimate(cx, cy, 0.0, 0.0, 1.0)
+        self.good_frame = 0
         self.vx = self.vy = 0.0
         self.rho_typ = self._typical_similarity(f, cx, cy)
         self.lost = False
@@ -296,8 +300,10 @@ class SpatiogramTracker:
         else:
             self._p = p.take(self._resample_idx(q, cfg.lam))
         self._bookkeeping(f, est)
-        w, h = self.w0 * math.exp(est.s + est.a), self.h0 * math.exp(est.s - est.a)
-        return TrackResult((est.x - (w - 1) / 2.0, est.y - (h - 1) / 2.0, w, h), est.rho, self.lost)
+        # while lost, the box coasts from the last confident estimate on the decaying velocity
+        out = self.coast if self.lost else est
+        w, h = self.w0 * math.exp(out.s + out.a), self.h0 * math.exp(out.s - out.a)
+        return TrackResult((out.x - (w - 1) / 2.0, out.y - (h - 1) / 2.0, w, h), est.rho, self.lost)
 
     def _score(self, f: NDArray[np.uint8], p: _Particles) -> tuple[FloatArray, FloatArray]:
         hw, hh = self._half_sizes(p.s, p.a)
@@ -365,28 +371,43 @@ class SpatiogramTracker:
 
     def _bookkeeping(self, f: NDArray[np.uint8], est: _Estimate) -> None:
         cfg = self.config
-        prev = self.est
         rho = est.rho
         low = rho < max(cfg.lost_ratio * self.rho_typ, cfg.lost_min)
         if self.lost:
             self.lost_for += 1
-            self.vx *= 0.8
-            self.vy *= 0.8
         else:
             self.low_frames = self.low_frames + 1 if low else 0
             if self.low_frames >= cfg.lost_frames:
                 self.lost = True
                 self.lost_for = 0
-            else:
+                g = self.good
+                n = self.frames - self.good_frame
+                self.coast = _Estimate(g.x + n * self.vx, g.y + n * self.vy, g.s, g.a, g.rho)
+            elif not low:
                 a = cfg.velocity_smoothing
                 vmax = 0.5 * self._size_px(est.s)
-                self.vx = float(np.clip(a * self.vx + (1 - a) * (est.x - prev.x), -vmax, vmax))
-                self.vy = float(np.clip(a * self.vy + (1 - a) * (est.y - prev.y), -vmax, vmax))
-                if not low:
-                    self.rho_typ = 0.9 * self.rho_typ + 0.1 * rho
-                    self._update_background(f, est)
+                n = max(1, self.frames - self.good_frame)
+                vx, vy = (est.x - self.good.x) / n, (est.y - self.good.y) / n
+                self.vx = float(np.clip(a * self.vx + (1 - a) * vx, -vmax, vmax))
+                self.vy = float(np.clip(a * self.vy + (1 - a) * vy, -vmax, vmax))
+                self.rho_typ = 0.9 * self.rho_typ + 0.1 * rho
+                self._update_background(f, est)
                 if rho >= cfg.update_ratio * self.rho_typ:
                     self._update_template(f, est)
+                self.good = est
+                self.good_frame = self.frames
+        if self.lost:
+            self.vx *= 0.8
+            self.vy *= 0.8
+            height, width = self._frame_hw
+            c = self.coast
+            self.coast = _Estimate(
+                min(max(c.x + self.vx, 0.0), width - 1.0),
+                min(max(c.y + self.vy, 0.0), height - 1.0),
+                c.s,
+                c.a,
+                c.rho,
+            )
         self.est = est
 
     def _update_template(self, f: NDArray[np.uint8], est: _Estimate) -> None:
@@ -424,7 +445,7 @@ class SpatiogramTracker:
             self.low_frames = 0
             return None
         height, width = self._frame_hw
-        last = self.est
+        last = self.good
         xs_all: list[FloatArray] = []
         ys_all: list[FloatArray] = []
         ss_all: list[FloatArray] = []

@@ -18,11 +18,12 @@ SIZE = (160, 120)
 OBJ = (16, 22)
 
 
-def _write(folder: Path, kind: str = "plain", n: int = 30, names: str = "{:04d}.png") -> np.ndarray:
+def _write(folder: Path, n: int = 30, names: str = "{:04d}.png", grey: bool = False) -> np.ndarray:
     folder.mkdir(parents=True, exist_ok=True)
-    seq = make_sequence(kind, seed=21, n_frames=n, size=SIZE, obj=OBJ)
+    seq = make_sequence("plain", seed=21, n_frames=n, size=SIZE, obj=OBJ)
     for i, f in enumerate(seq.frames, start=1):
-        assert cv2.imwrite(str(folder / names.format(i)), f)
+        img = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if grey else f
+        assert cv2.imwrite(str(folder / names.format(i)), img)
     return seq.truth
 
 
@@ -89,7 +90,7 @@ def test_frames_in_numeric_order(tmp_path: Path) -> None:
 
 def test_grey_jpegs_and_otb_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     seq_dir = tmp_path / "Seq"
-    truth = _write(seq_dir / "img", kind="gray", names="{:04d}.jpg")
+    truth = _write(seq_dir / "img", names="{:04d}.jpg", grey=True)
     assert cv2.imread(str(seq_dir / "img" / "0001.jpg"), cv2.IMREAD_UNCHANGED).ndim == 2
     out = tmp_path / "g.csv"
     rc, stdout, err = _run(capsys, str(seq_dir), "--init", *(f"{v:g}" for v in truth[0]), "--out", str(out))
