@@ -28,6 +28,10 @@ Held-out check, ``--synthetic N`` (default 3, 0 to skip): N seeds of each kind o
 ``make_sequence`` (9 kinds: plain, scale, occlusion, illumination, fast, distractor, gray,
 dim, deform; 100 frames at 320 x 240), scored the same way for every tracker.
 
+Robustness of ours per sequence (``--no-robustness`` to skip): OTB's SRE (the first box
+shifted by 10 % in 8 directions and scaled 0.8, 0.9, 1.1, 1.2) and TRE (starts at 0, 1/5
+.. 4/5 of the sequence), and the sequence played backwards from its last box.
+
 Speed, always printed: our tracker's update time with ``--particles`` (default 200) at
 320 x 240 and at 640 x 480 (synthetic frames, the target a tenth of the frame wide), mean
 and 95th percentile, one core.
@@ -517,6 +521,50 @@ _TABLE_HEAD = (
 )
 
 
+def _perturbed(box: NDArray[np.float64], dx: float, dy: float, scale: float) -> NDArray[np.float64]:
+    """OTB's SRE: the box shifted by ``dx, dy`` of its size, or scaled about its centre."""
+    x, y, w, h = box
+    w2, h2 = w * scale, h * scale
+    return np.array([x + (w - w2) / 2 + dx * w, y + (h - h2) / 2 + dy * h, w2, h2])
+
+
+def robustness(seq: Sequence, particles: int) -> str:
+    """OTB's spatial (SRE: 8 shifts of 10 %, 4 scales 0.8-1.2 of the first box) and temporal
+    (TRE: starts at 0, 1/5 .. 4/5 of the sequence) robustness, and the sequence played
+    backwards from its last box; success rates and AUC averaged over the runs."""
+    sre = []
+    shifts = [(dx, dy) for dx in (-0.1, 0.0, 0.1) for dy in (-0.1, 0.0, 0.1) if (dx, dy) != (0.0, 0.0)]
+    for dx, dy in shifts:
+        sre.append(_run_from(seq, _perturbed(seq.truth[0], dx, dy, 1.0), particles))
+    for sc in (0.8, 0.9, 1.1, 1.2):
+        sre.append(_run_from(seq, _perturbed(seq.truth[0], 0.0, 0.0, sc), particles))
+    n = len(seq.frames)
+    tre = [
+        _run_from(Sequence(seq.name, seq.frames[k:], seq.truth[k:]), None, particles)
+        for k in (0, n // 5, 2 * n // 5, 3 * n // 5, 4 * n // 5)
+    ]
+    back = _run_from(Sequence(seq.name, seq.frames[::-1], seq.truth[::-1]), None, particles)
+
+    def fmt(runs: list[Score]) -> str:
+        return f"{np.mean([r.success for r in runs]):.3f} / {np.mean([r.auc for r in runs]):.3f}"
+
+    return f"SRE (12 runs) {fmt(sre)}; TRE (5 starts) {fmt(tre)}; backwards {fmt([back])}"
+
+
+def _run_from(seq: Sequence, init: NDArray[np.float64] | None, particles: int) -> Score:
+    """Our tracker started on ``init`` (1-based; default the first true box), scored
+    against the truth (frame 1 counted as the truth, as in OPE)."""
+    if init is not None:
+        truth0 = seq.truth.copy()
+        started = Sequence(seq.name, seq.frames, truth0.copy())
+        started.truth[0] = init
+        r = run_ours(started, particles, 0)
+        boxes = r.boxes.copy()
+        boxes[0] = truth0[0]
+        return score(boxes, truth0)
+    return score(run_ours(seq, particles, 0).boxes, seq.truth)
+
+
 def _pin_one_core() -> str:
     cv2.setNumThreads(1)
     try:
@@ -575,6 +623,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=5, help="seeds of our tracker per sequence (default 5)")
     ap.add_argument("--synthetic", type=int, default=3, help="seeds per synthetic kind (default 3; 0: none)")
     ap.add_argument("--no-contrib", action="store_true", help="skip CSRT and KCF (no contrib venv)")
+    ap.add_argument(
+        "--no-robustness",
+        dest="robustness",
+        action="store_false",
+        help="skip our SRE / TRE runs per sequence",
+    )
     ap.add_argument(
         "--contrib-venv",
         default=str(Path.home() / ".cache" / "vergence" / "bench-contrib-venv"),
@@ -638,6 +692,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("CPF", "KMS", "CSK", "Struck", "MEEM"):
             if name in published:
                 print(f"| {name} (published) | | | | | {published[name]:.3f} |")
+        if args.robustness:
+            print(f"\nrobustness of ours (seed 0; success / AUC): {robustness(seq, args.particles)}")
 
     if synth:
         print(

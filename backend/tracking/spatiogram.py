@@ -27,15 +27,20 @@ Choices the paper leaves open (and why):
   is undefined for a bin with one pixel and singular for pixels on a line; the floor
   keeps every Gaussian proper, bounds how sharply a bin with few pixels reacts to a
   small shift, and is the same for every bin so eq. 10 still holds exactly.
-* Colour bins (``ColourBins``): HSV as in the colour particle filter of Perez et al.
-  (2002): ``nh x ns`` hue-saturation bins for pixels with enough saturation and value
-  (hue is nearly unchanged by shading, so it tolerates illumination change) and ``nv``
-  value-only bins for the grey, dark or washed-out pixels where hue is meaningless;
-  the default 8 x 4 + 8 = 40 bins leaves about 6 grid points per bin on average, enough
-  for a mean and a covariance. ``rgb`` (``k^3`` bins) and ``gray`` (``k`` intensity bins,
-  for single-channel sequences) are the alternatives. A pixel's bin comes from a table
-  indexed by its colour at 5 bits per channel, so binning costs one look-up at the
-  grid's points and nothing for the rest of the frame.
+* Colour bins (``ColourBins``). The tracker's default is a codebook fitted to the first
+  frame (``fit_codebook``): k-means (32 centres) in CIE Lab, lightness at half weight,
+  over pixels drawn half from the target's box and half from around it, so the bins are
+  finest where target and surroundings differ. Fixed bins put a dull target and a dull
+  background (a pedestrian in shadow on asphalt: one hue, low saturation) into the same
+  one or two bins, and then no similarity can tell them apart. 32 bins leave about 8 grid
+  points per bin on average, enough for a mean and a covariance. Fixed alternatives:
+  HSV as in the colour particle filter of Perez et al. (2002) (``nh x ns`` hue-saturation
+  bins for saturated pixels, ``nv`` value bins for the rest; ``nvc`` > 1 splits the
+  chromatic bins by value too), ``rgb`` (``k^3`` bins) and ``gray`` (``k`` intensity
+  bins, for single-channel sequences; the tracker uses 32). A pixel's bin comes from a
+  table indexed by its colour at 5 bits per channel, so binning costs one look-up at the
+  grid's points and nothing for the rest of the frame; a global gain (``Scorer.set_gain``)
+  is one more table.
 
 Storage: a spatiogram is a ``(B, 6)`` float64 array, per bin ``n, mu_u, mu_v, S_uu, S_vv,
 S_uv`` (covariance already floored). The compiled kernels (numba) score hundreds of
