@@ -246,7 +246,8 @@ class SpatiogramTracker:
         self._ref_inv = inverse_covariances(self.template)
         self._background = self.scorer.ring_histogram(f, cx, cy, w / 2.0, h / 2.0)
         self._update_prob()
-        self.scan_template = self.scan_scorer.spatiogram(f, cx, cy, w / 2.0, h / 2.0)
+        self.scan_template0 = self.scan_scorer.spatiogram(f, cx, cy, w / 2.0, h / 2.0)
+        self.scan_template = self.scan_template0.copy()
         self._brightness0 = _brightness(f)
         n = cfg.particles
         self._p = _Particles(np.full(n, cx), np.full(n, cy), np.zeros(n), np.zeros(n))
@@ -420,6 +421,12 @@ class SpatiogramTracker:
         self.template = t
         self._ref_inv = inverse_covariances(t)
         self._update_prob()
+        # the re-detection scan's coarse template follows the same way
+        hs = self.scan_scorer.spatiogram(f, est.x, est.y, float(hw[0]), float(hh[0]))
+        ts = blend(self.scan_template, hs, cfg.update_rate, cfg.cov_floor)
+        if cfg.anchor > 0:
+            ts = blend(ts, self.scan_template0, cfg.anchor, cfg.cov_floor)
+        self.scan_template = ts
 
     def _update_background(self, f: NDArray[np.uint8], est: _Estimate) -> None:
         a = self.config.background_rate
