@@ -17,15 +17,20 @@ One frame:
    ``layers = 2`` the frame is searched twice (annealing): a first pass ``layer_spread``
    times wider, resampled with a flattened likelihood, then the normal pass.
 2. **Weight.** Each particle's spatiogram is compared with the template (eq. 9, ``rho``).
-   The likelihood is ``exp(-lambda (1 - q))`` with ``q = rho + contrast_weight * c``: the
-   exponential of the Bhattacharyya-like distance ``1 - rho`` (the paper gives no
-   likelihood; Perez et al.'s colour filter uses this form), times a centre-surround term.
-   ``c`` is the mean probability that the box's pixels are target-coloured minus the same
-   on a ring around the box (per colour bin, the template's share against the ring's
-   around the estimate, updated every frame). A colour-histogram similarity alone is
-   highest for a box shrunk inside the target (no background in it), so scale would
-   collapse; the ring term penalises a box whose surroundings still look like the target,
-   and a box that takes in background.
+   The likelihood is ``exp(-lambda (1 - q))`` with ``q = rho + contrast_weight * c +
+   edge_weight * rho_e``: the exponential of the Bhattacharyya-like distance ``1 - rho``
+   (the paper gives no likelihood; Perez et al.'s colour filter uses this form), times a
+   centre-surround term and an edge term. ``c`` is the mean probability that the box's
+   pixels are target-coloured minus the same on a ring around the box (per colour bin,
+   the template's share against the ring's around the estimate, updated every confident
+   frame). A colour-histogram similarity alone is highest for a box shrunk inside the
+   target (no background in it), so scale would collapse; the ring term penalises a box
+   whose surroundings still look like the target, and a box that takes in background.
+   ``rho_e`` is eq. 9 again, on a second spatiogram whose "colours" are edge classes
+   (flat, or the grey-level gradient's orientation in four sectors, from differences
+   over half the grid's spacing; ``spatiogram.EDGE_BINS``) on a coarser grid
+   (``edge_samples``): the layout of the target's edges, which tells a pedestrian from
+   asphalt of the same colour and is most of what a grey sequence has.
 3. **Estimate.** The weighted mean (x, y, s, a) of the particles within half a box of the
    best one (a mean over all particles falls between two modes). Taking the best single
    particle instead (``estimate="best"``, when it scores higher than the mean box) follows
@@ -99,6 +104,9 @@ class TrackerConfig:
     cov_floor: float = DEFAULT_COV_FLOOR
     lam: float = 30.0
     contrast_weight: float = 0.6
+    edge_weight: float = 0.6
+    edge_threshold: float = 4.0  # grey levels per pixel for an edge
+    edge_samples: int = 128
     ring_margin: float = 0.25  # ring width, times sqrt(w h)
     background_rate: float = 0.2
     pos_sigma: float = 0.15
@@ -177,6 +185,26 @@ def _brightness(frame: NDArray[np.uint8]) -> float:
     return float(np.median(frame[step // 2 :: step, step // 2 :: step]))
 
 
+def grey_window(
+    frame: NDArray[np.uint8], x: FloatArray, y: FloatArray, hw: FloatArray, hh: FloatArray, margin: float
+) -> tuple[NDArray[np.uint8], int, int]:
+    """The grey image of the part of an (H, W, C) frame that holds every box (centres ``x,
+    y``, half sizes ``hw, hh``) plus ``margin`` pixels, clipped to the frame, and its
+    top-left corner: the edge cue needs grey values only there, so large frames cost no
+    more than small ones."""
+    height, width = frame.shape[:2]
+    x0 = max(0, int(math.floor(float(np.min(x - hw)) - margin)))
+    y0 = max(0, int(math.floor(float(np.min(y - hh)) - margin)))
+    x1 = min(width, int(math.ceil(float(np.max(x + hw)) + margin)) + 1)
+    y1 = min(height, int(math.ceil(float(np.max(y + hh)) + margin)) + 1)
+    if x1 <= x0 or y1 <= y0:
+        x0, y0, x1, y1 = 0, 0, width, height
+    part = frame[y0:y1, x0:x1]
+    if part.shape[2] == 1:
+        return np.ascontiguousarray(part[:, :, 0]), x0, y0
+    return np.asarray(cv2.cvtColor(part, cv2.COLOR_BGR2GRAY), dtype=np.uint8), x0, y0
+
+
 def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
     """Indices drawn by systematic resampling (one uniform offset, ``n`` evenly spaced points)."""
     n = weights.size
@@ -241,9 +269,13 @@ class SpatiogramTracker:
         ring = make_ring(w, h, cfg.ring_margin * math.sqrt(w * h)) if cfg.contrast_weight > 0 else None
         self.scorer = Scorer(bins, make_grid(w, h, cfg.samples, cfg.kernel), cfg.cov_floor, ring)
         self.scan_scorer = Scorer(bins, make_grid(w, h, cfg.scan_samples, cfg.kernel), cfg.cov_floor)
+        self.edge_scorer = Scorer(bins, make_grid(w, h, cfg.edge_samples, cfg.kernel), cfg.cov_floor)
         self.template0 = self.scorer.spatiogram(f, cx, cy, w / 2.0, h / 2.0)
         self.template = self.template0.copy()
         self._ref_inv = inverse_covariances(self.template)
+        self.edge_template0 = self._edge_spatiogram(f, cx, cy, w / 2.0, h / 2.0)
+        self.edge_template = self.edge_template0.copy()
+        self._edge_inv = inverse_covariances(self.edge_template)
         self._background = self.scorer.ring_histogram(f, cx, cy, w / 2.0, h / 2.0)
         self._update_prob()
         self.scan_template0 = self.scan_scorer.spatiogram(f, cx, cy, w / 2.0, h / 2.0)
@@ -259,6 +291,16 @@ class SpatiogramTracker:
         self.lost_for = 0
         self.low_frames = 0
         self.frames = 0
+
+    def _edge_margin(self, hw: FloatArray, hh: FloatArray) -> float:
+        g = self.edge_scorer.grid
+        return 2.0 + max(float(np.max(hw)) * g.du, float(np.max(hh)) * g.dv)
+
+    def _edge_spatiogram(self, f: NDArray[np.uint8], x: float, y: float, hw: float, hh: float) -> FloatArray:
+        a = np.array([hw])
+        b = np.array([hh])
+        grey, ox, oy = grey_window(f, np.array([x]), np.array([y]), a, b, self._edge_margin(a, b))
+        return self.edge_scorer.edge_spatiogram(grey, x - ox, y - oy, hw, hh, self.config.edge_threshold)
 
     def _typical_similarity(self, f: NDArray[np.uint8], cx: float, cy: float) -> float:
         """The similarity of boxes shifted by a tenth of the box: the level at which the
@@ -287,6 +329,7 @@ class SpatiogramTracker:
             gain = float(np.clip(self._brightness0 / max(_brightness(f), 1.0), 1 / 3, 3.0))
             self.scorer.set_gain(gain)
             self.scan_scorer.set_gain(gain)
+            self.edge_scorer.set_gain(gain)
         rho = q = np.zeros(0)
         for layer in range(cfg.layers):
             factor = cfg.layer_spread ** (cfg.layers - 1 - layer)
@@ -307,9 +350,17 @@ class SpatiogramTracker:
         return TrackResult((out.x - (w - 1) / 2.0, out.y - (h - 1) / 2.0, w, h), est.rho, self.lost)
 
     def _score(self, f: NDArray[np.uint8], p: _Particles) -> tuple[FloatArray, FloatArray]:
+        cfg = self.config
         hw, hh = self._half_sizes(p.s, p.a)
         rho, contrast = self.scorer.scores(f, self.template, p.x, p.y, hw, hh, self._ref_inv, self._prob)
-        return rho, rho + self.config.contrast_weight * contrast
+        q = rho + cfg.contrast_weight * contrast
+        if cfg.edge_weight > 0:
+            grey, ox, oy = grey_window(f, p.x, p.y, hw, hh, self._edge_margin(hw, hh))
+            rho_e = self.edge_scorer.edge_scores(
+                grey, self.edge_template, p.x - ox, p.y - oy, hw, hh, cfg.edge_threshold, self._edge_inv
+            )
+            q = q + cfg.edge_weight * rho_e
+        return rho, q
 
     def _predict(self, p: _Particles, factor: float, first: bool) -> None:
         """Move the particles: ``first`` is the frame's motion step (velocity, wide share,
@@ -421,6 +472,13 @@ class SpatiogramTracker:
         self.template = t
         self._ref_inv = inverse_covariances(t)
         self._update_prob()
+        if cfg.edge_weight > 0:
+            he = self._edge_spatiogram(f, est.x, est.y, float(hw[0]), float(hh[0]))
+            te = blend(self.edge_template, he, cfg.update_rate, cfg.cov_floor)
+            if cfg.anchor > 0:
+                te = blend(te, self.edge_template0, cfg.anchor, cfg.cov_floor)
+            self.edge_template = te
+            self._edge_inv = inverse_covariances(te)
         # the re-detection scan's coarse template follows the same way
         hs = self.scan_scorer.spatiogram(f, est.x, est.y, float(hw[0]), float(hh[0]))
         ts = blend(self.scan_template, hs, cfg.update_rate, cfg.cov_floor)

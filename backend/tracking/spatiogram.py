@@ -42,6 +42,12 @@ Choices the paper leaves open (and why):
   grid's points and nothing for the rest of the frame; a global gain (``Scorer.set_gain``)
   is one more table.
 
+Edges: ``Scorer.edge_spatiogram`` / ``edge_scores`` build the same second-order
+spatiogram with an edge class as the bin (``EDGE_BINS`` = 5: gradient below a threshold,
+else its orientation in four 45-degree sectors), from central differences of a grey image
+over half the grid's spacing (so the cue is the same at every scale), and compare with
+eq. 9. The tracker adds it to the colour similarity.
+
 Storage: a spatiogram is a ``(B, 6)`` float64 array, per bin ``n, mu_u, mu_v, S_uu, S_vv,
 S_uv`` (covariance already floored). The compiled kernels (numba) score hundreds of
 candidate boxes per frame; ``spatiogram_reference`` and ``similarity`` are the plain
@@ -240,6 +246,8 @@ class SampleGrid:
     v: FloatArray
     k: FloatArray
     cell_var: float  # the variance of one grid cell (for reference; the floor is separate)
+    du: float = 0.0  # half the spacing between grid columns, in normalised units (1 / gx)
+    dv: float = 0.0  # half the spacing between grid rows (1 / gy)
 
     @property
     def size(self) -> int:
@@ -268,7 +276,7 @@ def make_grid(w: float, h: float, samples: int = DEFAULT_SAMPLES, kernel: Kernel
         raise ValueError(f"kernel must be taper or flat, not {kernel!r}")
     keep = k > 0
     cell_var = ((2.0 / gx) ** 2 + (2.0 / gy) ** 2) / 24.0
-    return SampleGrid(u[keep].copy(), v[keep].copy(), k[keep].copy(), cell_var)
+    return SampleGrid(u[keep].copy(), v[keep].copy(), k[keep].copy(), cell_var, 1.0 / gx, 1.0 / gy)
 
 
 # ---- reference (NumPy) implementation ------------------------------------------------
@@ -430,6 +438,140 @@ def _accumulate(
         acc[b, 3] += k * u * u
         acc[b, 4] += k * v * v
         acc[b, 5] += k * u * v
+
+
+EDGE_BINS = 5  # flat, then gradient orientation 0, 45, 90, 135 degrees (unsigned)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _edge_bin(grey: NDArray[np.uint8], yi: int, xi: int, dx: int, dy: int, thresh2: float) -> int:
+    """The edge class of a pixel of a grey image: central differences over +-dx, +-dy
+    pixels (clipped to the image); 0 when the gradient is below the threshold, else its
+    orientation in four 45-degree sectors (1-4). ``thresh2`` is the squared threshold in
+    grey levels per pixel."""
+    height = grey.shape[0]
+    width = grey.shape[1]
+    x0 = xi - dx
+    x1 = xi + dx
+    y0 = yi - dy
+    y1 = yi + dy
+    if x0 >= 0 and y0 >= 0 and x1 < width and y1 < height:
+        # differences over 2 dx and 2 dy pixels, compared in those units (no division)
+        ex = np.int64(grey[yi, x1]) - np.int64(grey[yi, x0])
+        ey = np.int64(grey[y1, xi]) - np.int64(grey[y0, xi])
+        gx = ex * dy
+        gy = ey * dx
+        if gx * gx + gy * gy < thresh2 * (2 * dx * dy) * (2 * dx * dy):
+            return 0
+    else:
+        x0 = max(x0, 0)
+        x1 = min(x1, width - 1)
+        y0 = max(y0, 0)
+        y1 = min(y1, height - 1)
+        if x1 == x0 or y1 == y0:
+            return 0
+        fx = (np.float64(grey[yi, x1]) - np.float64(grey[yi, x0])) / (x1 - x0)
+        fy = (np.float64(grey[y1, xi]) - np.float64(grey[y0, xi])) / (y1 - y0)
+        if fx * fx + fy * fy < thresh2:
+            return 0
+        gx = np.int64(fx * 1024.0)
+        gy = np.int64(fy * 1024.0)
+    ax = abs(gx)
+    ay = abs(gy)
+    # tan(22.5 deg) = 0.4142 ~ 106 / 256
+    if 256 * ay < 106 * ax:
+        return 1
+    if 256 * ax < 106 * ay:
+        return 3
+    return 2 if (gx > 0) == (gy > 0) else 4
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _accumulate_edges(
+    grey: NDArray[np.uint8],
+    cx: float,
+    cy: float,
+    hw: float,
+    hh: float,
+    gu: FloatArray,
+    gv: FloatArray,
+    gk: FloatArray,
+    du: float,
+    dv: float,
+    thresh2: float,
+    acc: FloatArray,
+) -> None:
+    """Like ``_accumulate`` with the edge class as the bin; the difference step is half the
+    grid's spacing (at least one pixel), so the cue means the same at every scale."""
+    height = grey.shape[0]
+    width = grey.shape[1]
+    dx = max(1, int(hw * du + 0.5))
+    dy = max(1, int(hh * dv + 0.5))
+    acc[:, :] = 0.0
+    for j in range(gu.size):
+        xi = int(math.floor(cx + gu[j] * hw + 0.5))
+        yi = int(math.floor(cy + gv[j] * hh + 0.5))
+        if xi < 0 or yi < 0 or xi >= width or yi >= height:
+            continue
+        b = _edge_bin(grey, yi, xi, dx, dy, thresh2)
+        k = gk[j]
+        u = gu[j]
+        v = gv[j]
+        acc[b, 0] += k
+        acc[b, 1] += k * u
+        acc[b, 2] += k * v
+        acc[b, 3] += k * u * u
+        acc[b, 4] += k * v * v
+        acc[b, 5] += k * u * v
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _score_edges(
+    grey: NDArray[np.uint8],
+    cx: FloatArray,
+    cy: FloatArray,
+    hw: FloatArray,
+    hh: FloatArray,
+    gu: FloatArray,
+    gv: FloatArray,
+    gk: FloatArray,
+    du: float,
+    dv: float,
+    thresh2: float,
+    ref: FloatArray,
+    ref_inv: FloatArray,
+    cov_floor: float,
+    out: FloatArray,
+) -> None:
+    acc = np.empty_like(ref)
+    total = 0.0
+    for j in range(gk.size):
+        total += gk[j]
+    for p in range(cx.size):
+        _accumulate_edges(grey, cx[p], cy[p], hw[p], hh[p], gu, gv, gk, du, dv, thresh2, acc)
+        _finish(acc, total, cov_floor)
+        out[p] = _similarity_rows(acc, ref, ref_inv)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _edge_spatiogram_at(
+    grey: NDArray[np.uint8],
+    cx: float,
+    cy: float,
+    hw: float,
+    hh: float,
+    gu: FloatArray,
+    gv: FloatArray,
+    gk: FloatArray,
+    du: float,
+    dv: float,
+    thresh2: float,
+    cov_floor: float,
+) -> FloatArray:
+    acc = np.empty((EDGE_BINS, 6))
+    _accumulate_edges(grey, cx, cy, hw, hh, gu, gv, gk, du, dv, thresh2, acc)
+    _finish(acc, gk.sum(), cov_floor)
+    return acc
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -684,6 +826,53 @@ class Scorer:
             self.cov_floor,
         )
         return result
+
+    def edge_spatiogram(
+        self, grey: NDArray[np.uint8], cx: float, cy: float, hw: float, hh: float, thresh: float
+    ) -> FloatArray:
+        """The spatiogram of the grid points' edge classes in the 2-D grey image ``grey``
+        (``EDGE_BINS``: flat, or the gradient's orientation in four sectors; ``thresh`` in
+        grey levels per pixel, divided by the gain)."""
+        g = self.grid
+        t2 = (thresh / self.gain) ** 2
+        result: FloatArray = _edge_spatiogram_at(
+            grey, float(cx), float(cy), float(hw), float(hh), g.u, g.v, g.k, g.du, g.dv, t2, self.cov_floor
+        )
+        return result
+
+    def edge_scores(
+        self,
+        grey: NDArray[np.uint8],
+        ref: FloatArray,
+        cx: FloatArray,
+        cy: FloatArray,
+        hw: FloatArray,
+        hh: FloatArray,
+        thresh: float,
+        ref_inv: FloatArray | None = None,
+    ) -> FloatArray:
+        """Eq. 9 between the edge spatiogram ``ref`` and every box's (``grey`` 2-D)."""
+        g = self.grid
+        out = np.empty(cx.shape[0])
+        inv = inverse_covariances(ref) if ref_inv is None else ref_inv
+        _score_edges(
+            grey,
+            np.ascontiguousarray(cx, dtype=np.float64),
+            np.ascontiguousarray(cy, dtype=np.float64),
+            np.ascontiguousarray(hw, dtype=np.float64),
+            np.ascontiguousarray(hh, dtype=np.float64),
+            g.u,
+            g.v,
+            g.k,
+            g.du,
+            g.dv,
+            (thresh / self.gain) ** 2,
+            ref,
+            inv,
+            self.cov_floor,
+            out,
+        )
+        return out
 
     def ring_histogram(
         self, frame: NDArray[np.uint8], cx: float, cy: float, hw: float, hh: float

@@ -249,3 +249,54 @@ def test_contrast_is_high_on_the_target_and_low_when_shrunk_or_grown() -> None:
     )
     assert contrast[1] > contrast[0] and contrast[1] > contrast[2]
     assert contrast[1] > 0.6
+
+
+def _stripes(direction: str) -> np.ndarray:
+    yy, xx = np.mgrid[0:80, 0:80]
+    coord = {"vertical": xx, "horizontal": yy, "diagonal": xx + yy, "anti": xx - yy}[direction]
+    return np.where((coord // 4) % 2 == 0, 60, 200).astype(np.uint8)
+
+
+def test_edge_spatiogram_classes_and_self_similarity() -> None:
+    scorer = Scorer(ColourBins(space="gray"), make_grid(30, 30))
+    flat = np.full((80, 80), 120, np.uint8)
+    h = scorer.edge_spatiogram(flat, 40, 40, 15, 15, 4.0)
+    assert h[0, 0] == pytest.approx(1.0)  # no edges: everything in the flat class
+    classes = {}
+    for direction in ("vertical", "horizontal", "diagonal", "anti"):
+        h = scorer.edge_spatiogram(_stripes(direction), 40, 40, 15, 15, 4.0)
+        assert h[:, 0].sum() == pytest.approx(1.0)
+        assert similarity(h, h) == pytest.approx(1.0, abs=1e-12)
+        classes[direction] = int(np.argmax(h[1:, 0])) + 1
+        rho = scorer.edge_scores(
+            _stripes(direction), h, *(np.array([v]) for v in (40.0, 40.0, 15.0, 15.0)), 4.0
+        )
+        assert rho[0] == pytest.approx(1.0, abs=1e-9)
+    # stripes across x have a horizontal gradient, and so on: four different classes
+    assert len(set(classes.values())) == 4
+    assert classes["vertical"] == 1 and classes["horizontal"] == 3
+
+
+def test_edge_threshold_follows_the_gain() -> None:
+    scorer = Scorer(ColourBins(space="gray"), make_grid(30, 30))
+    weak = (_stripes("vertical") // 40 + 100).astype(np.uint8)  # steps of 3 grey levels
+    assert scorer.edge_spatiogram(weak, 40, 40, 15, 15, 4.0)[0, 0] == pytest.approx(1.0)
+    scorer.set_gain(3.0)  # read as three times brighter: the steps count as edges
+    assert scorer.edge_spatiogram(weak, 40, 40, 15, 15, 4.0)[0, 0] < 0.5
+
+
+def test_grey_window_gives_the_same_edge_scores() -> None:
+    from backend.tracking.particle_filter import grey_window
+
+    f = _frame(12)
+    grey = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
+    scorer = Scorer(ColourBins(), make_grid(20, 30, 128))
+    ref = scorer.edge_spatiogram(grey, 70, 60, 10, 15, 4.0)
+    rng = np.random.default_rng(3)
+    cx, cy = rng.uniform(0, 160, 30), rng.uniform(0, 120, 30)
+    hw, hh = rng.uniform(5, 15, 30), rng.uniform(5, 20, 30)
+    full = scorer.edge_scores(grey, ref, cx, cy, hw, hh, 4.0)
+    g = scorer.grid
+    win, ox, oy = grey_window(as_3d(f), cx, cy, hw, hh, 2.0 + max(hw.max() * g.du, hh.max() * g.dv))
+    part = scorer.edge_scores(win, ref, cx - ox, cy - oy, hw, hh, 4.0)
+    np.testing.assert_allclose(part, full, atol=1e-12)
