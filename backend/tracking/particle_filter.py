@@ -241,6 +241,12 @@ class SpatiogramTracker:
     def _size_px(self, s: float) -> float:
         return math.sqrt(self.w0 * self.h0) * math.exp(s)
 
+    def particle_centres(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """The particles' box centres (x, y) [px, 0-based], for display; None before ``init``."""
+        if self._p is None:
+            return None
+        return self._p.x.copy(), self._p.y.copy()
+
     # -- set-up ----------------------------------------------------------------------
 
     def init(self, frame: NDArray[np.uint8], box: Box) -> None:
@@ -388,9 +394,10 @@ class SpatiogramTracker:
     def _clip(self, p: _Particles) -> None:
         cfg = self.config
         height, width = self._frame_hw
-        lo = max(math.log(cfg.min_scale), math.log(cfg.min_size_px / min(self.w0, self.h0)))
-        hi = min(math.log(cfg.max_scale), math.log(max(width / self.w0, height / self.h0)))
-        np.clip(p.s, lo, max(lo, hi), out=p.s)
+        # never below min_size_px nor above the frame, but the first box's own size is allowed
+        lo = min(0.0, max(math.log(cfg.min_scale), math.log(cfg.min_size_px / min(self.w0, self.h0))))
+        hi = max(0.0, min(math.log(cfg.max_scale), math.log(max(width / self.w0, height / self.h0))))
+        np.clip(p.s, lo, hi, out=p.s)
         np.clip(p.a, -cfg.max_aspect, cfg.max_aspect, out=p.a)
         np.clip(p.x, 0.0, width - 1.0, out=p.x)
         np.clip(p.y, 0.0, height - 1.0, out=p.y)

@@ -134,3 +134,17 @@ def test_misuse_is_refused() -> None:
         tr.update(np.zeros((40, 60, 3), np.uint8))
     with pytest.raises(ValueError):
         TrackerConfig(particles=0)
+
+
+def test_tiny_and_frame_sized_boxes_keep_their_size() -> None:
+    """Scale limits never force a box away from its first size (a 2 x 2 target stays small,
+    a box as large as the frame stays so)."""
+    rng = np.random.default_rng(4)
+    frame = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    for box in ((10.0, 10.0, 2.0, 2.0), (0.0, 0.0, 50.0, 40.0)):
+        tr = SpatiogramTracker()
+        tr.init(frame, box)
+        for _ in range(5):
+            r = tr.update(frame)
+        assert r.box[2] == pytest.approx(box[2], rel=0.2)
+        assert r.box[3] == pytest.approx(box[3], rel=0.2)
