@@ -46,6 +46,9 @@ class EyeStateOut(BaseModel):
         description="the tracker's box: left, top, width, height"
     )
     target_px: tuple[float, float] | None
+    particles_px: list[tuple[float, float]] = Field(
+        description="up to 100 of the particle filter's particles"
+    )
     lost_frames: int
     eye_deg: tuple[float, float, float] = Field(description="pan, tilt, roll")
     motor_deg: tuple[float, float, float]
@@ -75,6 +78,7 @@ class EyeStateOut(BaseModel):
             error_px=s.error_px,
             box_px=s.box_px,
             target_px=s.target_px,
+            particles_px=list(s.particles_px),
             lost_frames=s.lost_frames,
             eye_deg=deg(tuple(s.eye)),
             motor_deg=deg(s.motor_rad),

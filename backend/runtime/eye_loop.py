@@ -111,6 +111,15 @@ class ParticleFilterLocator:
         # The tracker's latest box (left, top, width, height) [px], for the console's camera view.
         self.last_box: Box | None = None
 
+    def particles_px(self, at_most: int = 100) -> list[tuple[float, float]]:
+        """Up to ``at_most`` of the filter's particles (box centres), for the console's camera view."""
+        centres = self._tracker.particle_centres()
+        if centres is None:
+            return []
+        xs, ys = centres
+        step = max(1, len(xs) // at_most)
+        return [(float(x), float(y)) for x, y in zip(xs[::step], ys[::step], strict=True)]
+
     def locate(self, frame: Frame) -> tuple[float, float] | None:
         image = np.asarray(frame.image)
         if not self._started:

@@ -45,6 +45,7 @@ class EyeSnapshot:
     rms_px: float | None = None
     error_px: tuple[float, float] | None = None
     box_px: tuple[float, float, float, float] | None = None
+    particles_px: tuple[tuple[float, float], ...] = ()
     target_px: tuple[float, float] | None = None
     lost_frames: int = 0
     eye: EyeAngles = EyeAngles(0.0, 0.0, 0.0)
@@ -293,6 +294,7 @@ class EyeService:
             rms_px=math.sqrt(sq / counted) if counted else None,
             error_px=None if last is None or not math.isfinite(last.error_px[0]) else last.error_px,
             box_px=box,
+            particles_px=tuple(loop.locator.particles_px()) if hasattr(loop.locator, "particles_px") else (),
             target_px=None if truth is None or not truth.in_image else truth.target_px,
             lost_frames=getattr(loop.locator, "lost_frames", 0),
             eye=state.angles,

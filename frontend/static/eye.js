@@ -56,6 +56,7 @@ function render() {
     svg("line", { x1: cx - 8, y1: cy, x2: cx + 8, y2: cy, class: "eye-cross" }),
     svg("line", { x1: cx, y1: cy - 8, x2: cx, y2: cy + 8, class: "eye-cross" }),
   ];
+  for (const [px, py] of state.particles_px) items.push(svg("circle", { cx: px, cy: py, r: 1.6, class: "eye-particle" }));
   if (state.box_px) {
     const [x, y, bw, bh] = state.box_px;
     items.push(svg("rect", { x, y, width: bw, height: bh, class: "eye-box", "data-box": "1" }));

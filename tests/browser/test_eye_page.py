@@ -45,6 +45,7 @@ def test_the_eye_tracks_live_and_the_emergency_stop_holds_it(console: str, page:
         timeout=60_000,
     )
     page.locator('#eye-overlay rect[data-box="1"]').wait_for(timeout=30_000)
+    assert page.locator("#eye-overlay circle.eye-particle").count() > 10  # the filter's particles are drawn
     page.wait_for_function(
         "() => document.querySelector('#stats tr td.num').textContent.trim().endsWith('%')", timeout=60_000
     )
