@@ -122,6 +122,29 @@ def sim_camera_model(world: Any) -> PinholeCamera:
     return PinholeCamera(f, f, (w - 1) / 2.0, (h - 1) / 2.0, w, h)
 
 
+def sim_locator(world: Any, tracker: str, *, seed: int = 0, tracker_config: Any = None) -> Any:
+    """The target locator for the simulated rig: the particle filter, started on the target's
+    projected box once it is in view (the operator's selection, in the simulator), or the
+    simulator's true projection (``truth``, a perfect tracker)."""
+    from backend.runtime.eye_loop import ParticleFilterLocator, TruthLocator
+
+    if tracker == "pf":
+
+        def initial_box(frame: Any) -> tuple[float, float, float, float] | None:
+            truth = world.truth(frame.frame_index)
+            if truth is None or not truth.in_image or not all(math.isfinite(b) for b in truth.target_box_px):
+                return None
+            return truth.target_box_px
+
+        return ParticleFilterLocator(initial_box, config=tracker_config, seed=seed)
+
+    def truth_px(index: int) -> tuple[float, float] | None:
+        truth = world.truth(index)
+        return truth.target_px if truth is not None and truth.in_image else None
+
+    return TruthLocator(truth_px)
+
+
 def run_sim_eye(
     seconds: float,
     *,
@@ -140,10 +163,7 @@ def run_sim_eye(
     ``TrackerConfig`` for the particle filter (default: ``ParticleFilterLocator``'s)."""
     from backend.runtime.eye_loop import (
         EyeLoop,
-        ParticleFilterLocator,
         ServoVorController,
-        TargetLocator,
-        TruthLocator,
     )
     from sim.eye.devices import build_sim_eye
     from sim.eye.model import EyeSceneParams
@@ -160,24 +180,7 @@ def run_sim_eye(
     rig = build_sim_eye(world_config)
     world = rig.world
     camera_model = sim_camera_model(world)
-    locator: TargetLocator
-    if tracker == "pf":
-
-        def initial_box(frame: Any) -> tuple[float, float, float, float] | None:
-            truth = world.truth(frame.frame_index)
-            if truth is None or not truth.in_image or not all(math.isfinite(b) for b in truth.target_box_px):
-                return None
-            return truth.target_box_px
-
-        pf = ParticleFilterLocator(initial_box, config=tracker_config, seed=seed)
-        locator = pf
-    else:
-
-        def truth_px(index: int) -> tuple[float, float] | None:
-            truth = world.truth(index)
-            return truth.target_px if truth is not None and truth.in_image else None
-
-        locator = TruthLocator(truth_px)
+    locator = sim_locator(world, tracker, seed=seed, tracker_config=tracker_config)
     loop = EyeLoop(
         rig.eye,
         rig.camera,
@@ -242,7 +245,7 @@ def run_sim_eye(
         scored=scored,
         threshold_px=threshold_px,
         base_rate_peak_rad_s=peak_rate,
-        lost_frames=pf.lost_frames if tracker == "pf" else 0,
+        lost_frames=getattr(locator, "lost_frames", 0),
         target_rate_rad_s=rate[scored],
     )
 

@@ -164,8 +164,8 @@ class EyeService:
 
     # -- the worker ---------------------------------------------------------------------------------
     def _build(self, vor: bool, tracker: str) -> None:
-        from backend.runtime.eye_cli import sim_camera_model
-        from backend.runtime.eye_loop import EyeLoop, ParticleFilterLocator, ServoVorController, TruthLocator
+        from backend.runtime.eye_cli import sim_camera_model, sim_locator
+        from backend.runtime.eye_loop import EyeLoop, ServoVorController
         from sim.eye.devices import build_sim_eye
         from sim.eye.model import EyeSceneParams
         from sim.eye.world import EyeWorldConfig
@@ -174,28 +174,7 @@ class EyeService:
         world = rig.world
         model = sim_camera_model(world)
         tee = _TeeCamera(rig.camera)
-        locator: Any
-        if tracker == "pf":
-
-            def initial_box(frame: Frame) -> tuple[float, float, float, float] | None:
-                # The operator's selection, in the simulator: the target's projected box once visible.
-                truth = world.truth(frame.frame_index)
-                if (
-                    truth is None
-                    or not truth.in_image
-                    or not all(math.isfinite(b) for b in truth.target_box_px)
-                ):
-                    return None
-                return tuple(truth.target_box_px)  # type: ignore[return-value]
-
-            locator = ParticleFilterLocator(initial_box, seed=self.seed)
-        else:
-
-            def truth_px(index: int) -> tuple[float, float] | None:
-                truth = world.truth(index)
-                return truth.target_px if truth is not None and truth.in_image else None
-
-            locator = TruthLocator(truth_px)
+        locator = sim_locator(world, tracker, seed=self.seed)
         self._loop = EyeLoop(
             rig.eye,
             tee,
