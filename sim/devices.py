@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Generic, TypeVar
 
 from backend.types import (
     ArmCommand,
@@ -16,11 +17,15 @@ from backend.types import (
 )
 from sim.world import SimWorld
 
+W = TypeVar("W")
 
-class _SimDevice:
+
+class SimDeviceBase(Generic[W]):
+    """What every simulated device shares: its world, a name, open/close and a status."""
+
     kind = "sim"
 
-    def __init__(self, world: SimWorld, name: str) -> None:
+    def __init__(self, world: W, name: str) -> None:
         self.world = world
         self.name = name
         self._open = False
@@ -33,10 +38,16 @@ class _SimDevice:
 
     def status(self) -> DeviceStatus:
         health = DeviceHealth.OK if self._open else DeviceHealth.DISCONNECTED
-        return DeviceStatus(self.name, self.kind, health, 0.0, self._detail())
+        return DeviceStatus(self.name, self.kind, health, self._rate_hz(), self._detail())
+
+    def _rate_hz(self) -> float:
+        return 0.0
 
     def _detail(self) -> str:
         return ""
+
+
+_SimDevice = SimDeviceBase[SimWorld]
 
 
 class SimGazeSource(_SimDevice):
@@ -111,11 +122,12 @@ class SimArm(_SimDevice):
         with self.world.lock:
             s = self.world.arm.state()
             # Stamped on the world's clock; stopped is this device's latch (stop until resume).
-            return ArmState(self.world.clock.now(), s.joint_pos_rad, s.ee_xyz_cm, s.gripper, s.moving, self._stopped)
+            return ArmState(
+                self.world.clock.now(), s.joint_pos_rad, s.ee_xyz_cm, s.gripper, s.moving, self._stopped
+            )
 
     def home_xyz_cm(self) -> Vec3:
         return self.world.arm.home_xyz_cm()
 
     def _detail(self) -> str:
         return "stopped" if self._stopped else ""
-

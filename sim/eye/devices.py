@@ -15,33 +15,11 @@ from dataclasses import dataclass
 
 from backend.errors import SafetyRefusal
 from backend.tracking import spm
-from backend.types import DeviceHealth, DeviceStatus, EyeAngles, EyeCommand, EyeState, Frame, ImuSample
+from backend.types import EyeAngles, EyeCommand, EyeState, Frame, ImuSample
+from sim.devices import SimDeviceBase
 from sim.eye.world import EYE_MOVING_RAD_S, EyeWorld, EyeWorldConfig
 
-
-class _SimEyePart:
-    kind = "sim"
-
-    def __init__(self, world: EyeWorld, name: str) -> None:
-        self.world = world
-        self.name = name
-        self._open = False
-
-    def open(self) -> None:
-        self._open = True
-
-    def close(self) -> None:
-        self._open = False
-
-    def status(self) -> DeviceStatus:
-        health = DeviceHealth.OK if self._open else DeviceHealth.DISCONNECTED
-        return DeviceStatus(self.name, self.kind, health, self._rate_hz(), self._detail())
-
-    def _rate_hz(self) -> float:
-        return 0.0
-
-    def _detail(self) -> str:
-        return ""
+_SimEyePart = SimDeviceBase[EyeWorld]
 
 
 class SimEyeDevice(_SimEyePart):
