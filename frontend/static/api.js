@@ -249,3 +249,31 @@ export async function copyField(input, button) {
   }, 2500);
   return ok;
 }
+
+// POST a FormData with upload progress (fetch cannot report it): onProgress(fraction) while
+// the bytes go out, onSent() once they are all sent and the server is working on them.
+// Errors come back as ApiError sentences, like api()'s.
+export function uploadWithProgress(path, body, { onProgress = () => {}, onSent = () => {} } = {}) {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open("POST", API + path);
+    for (const [k, v] of Object.entries(csrfHeaders())) xhr.setRequestHeader(k, v);
+    xhr.upload.addEventListener("progress", (ev) => {
+      if (ev.lengthComputable) onProgress(ev.loaded / ev.total);
+    });
+    xhr.upload.addEventListener("load", () => onSent());
+    xhr.addEventListener("load", () => {
+      let data = null;
+      try {
+        data = JSON.parse(xhr.responseText);
+      } catch {
+        data = null;
+      }
+      if (xhr.status >= 200 && xhr.status < 300) return resolve(data);
+      const msg = (data && detailText(data.detail)) || `The server answered ${xhr.status}. Check the server log.`;
+      reject(new ApiError(sentence(msg), xhr.status));
+    });
+    xhr.addEventListener("error", () => reject(new ApiError("The console server is not answering. Check that it is running, then try again.", 0)));
+    xhr.send(body);
+  });
+}

@@ -1,6 +1,6 @@
 // The eye camera's calibration wizard: upload chessboard pictures (with progress), see the fit,
 // every picture with its detected corners and error, then accept or reject.
-import { API, ApiError, api, csrfHeaders, el, fmt, fmtDate, sentence, showNotice, $ } from "./api.js";
+import { api, el, fmt, fmtDate, showNotice, uploadWithProgress, $ } from "./api.js";
 
 const form = $("#cal-form");
 const errorBox = $("#cal-error");
@@ -21,34 +21,16 @@ function setProgress(f) {
 }
 
 function upload(body) {
-  return new Promise((resolve, reject) => {
-    const xhr = new XMLHttpRequest();
-    xhr.open("POST", `${API}/camera-calibrations`);
-    for (const [k, v] of Object.entries(csrfHeaders())) xhr.setRequestHeader(k, v);
-    xhr.upload.addEventListener("progress", (ev) => {
-      if (!ev.lengthComputable) return;
-      setProgress(ev.loaded / ev.total);
-      status.textContent = `Uploading… ${Math.round((100 * ev.loaded) / ev.total)} %`;
-    });
-    xhr.upload.addEventListener("load", () => {
+  return uploadWithProgress("/camera-calibrations", body, {
+    onProgress: (f) => {
+      setProgress(f);
+      status.textContent = `Uploading… ${Math.round(100 * f)} %`;
+    },
+    onSent: () => {
       setProgress(1);
       progress.classList.add("busy");
       status.textContent = "Finding the corners and fitting the camera…";
-    });
-    xhr.addEventListener("load", () => {
-      let data = null;
-      try {
-        data = JSON.parse(xhr.responseText);
-      } catch {
-        data = null;
-      }
-      if (xhr.status >= 200 && xhr.status < 300) return resolve(data);
-      const d = data?.detail;
-      const msg = typeof d === "string" ? d : Array.isArray(d) ? d.map((x) => `${x.loc?.[x.loc.length - 1] ?? ""}: ${x.msg}`).join(". ") : `The server answered ${xhr.status}.`;
-      reject(new ApiError(sentence(msg), xhr.status));
-    });
-    xhr.addEventListener("error", () => reject(new ApiError("The console server is not answering. Check that it is running, then try again.", 0)));
-    xhr.send(body);
+    },
   });
 }
 

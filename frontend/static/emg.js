@@ -2,7 +2,7 @@
 // channel-to-muscle mapping, the run windows and the alignment offset (with upload progress),
 // list the participant's imports with the plot of the selected one, and compare two runs over
 // the study's participants.
-import { API, ApiError, api, csrfHeaders, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, sentence, showNotice, $ } from "./api.js";
+import { API, api, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, showNotice, uploadWithProgress, $ } from "./api.js";
 
 const MUSCLES = ["deltoid", "biceps brachii", "triceps brachii"];
 const GLOBAL = "global";
@@ -210,37 +210,16 @@ function setProgress(fraction) {
 }
 
 function upload(body) {
-  return new Promise((resolve, reject) => {
-    const xhr = new XMLHttpRequest();
-    xhr.open("POST", `${API}/emg/imports`);
-    for (const [k, v] of Object.entries(csrfHeaders())) xhr.setRequestHeader(k, v);
-    xhr.upload.addEventListener("progress", (ev) => {
-      if (ev.lengthComputable) {
-        setProgress(ev.loaded / ev.total);
-        uploadStatus.textContent = `Uploading… ${Math.round((100 * ev.loaded) / ev.total)} %`;
-      }
-    });
-    xhr.upload.addEventListener("load", () => {
+  return uploadWithProgress("/emg/imports", body, {
+    onProgress: (f) => {
+      setProgress(f);
+      uploadStatus.textContent = `Uploading… ${Math.round(100 * f)} %`;
+    },
+    onSent: () => {
       setProgress(1);
       progress.classList.add("busy");
       uploadStatus.textContent = "Analysing… (band-pass, RMS envelopes, normalisation)";
-    });
-    xhr.addEventListener("load", () => {
-      let data = null;
-      try {
-        data = JSON.parse(xhr.responseText);
-      } catch {
-        data = null;
-      }
-      if (xhr.status >= 200 && xhr.status < 300) resolve(data);
-      else {
-        const d = data?.detail;
-        const msg = typeof d === "string" ? d : Array.isArray(d) ? d.map((x) => `${x.loc?.[x.loc.length - 1] ?? ""}: ${x.msg}`).join(". ") : `The server answered ${xhr.status}. Check the server log.`;
-        reject(new ApiError(sentence(msg), xhr.status));
-      }
-    });
-    xhr.addEventListener("error", () => reject(new ApiError("The console server is not answering. Check that it is running, then try again.", 0)));
-    xhr.send(body);
+    },
   });
 }
 
