@@ -57,7 +57,8 @@ class PolynomialCalibration:
         design = quadratic_basis(scaler.apply(raw))
         target = points.target_xyz_cm
         keep = inlier_mask(design, target, k=outlier_k) if reject_outliers else np.ones(n, dtype=bool)
-        coef, *_ = np.linalg.lstsq(design[keep], target[keep], rcond=None)
+        # lstsq's stubs widen float64 in to floating[Any] out; astype(copy=False) keeps the array.
+        coef = np.linalg.lstsq(design[keep], target[keep], rcond=None)[0].astype(np.float64, copy=False)
         resid = target[keep] - design[keep] @ coef
         sd = np.sqrt(np.mean(resid**2, axis=0))
         info = {

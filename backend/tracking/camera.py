@@ -135,10 +135,13 @@ class PinholeCamera:
         v = np.asarray(v_px, dtype=np.float64)
         single = u.ndim == 0 and v.ndim == 0
         u, v = np.broadcast_arrays(u.reshape(-1), v.reshape(-1))
+        xy: FloatArray
         if self.has_distortion:
             pts = np.stack([u, v], axis=1).reshape(-1, 1, 2)
-            xy = cv2.undistortPoints(
-                pts, self.matrix, self.dist_coeffs, criteria=_UNDISTORT_CRITERIA
+            # OpenCV's stubs type its result as Any: say the dtype it returns (float64 for float64 points).
+            xy = np.asarray(
+                cv2.undistortPoints(pts, self.matrix, self.dist_coeffs, criteria=_UNDISTORT_CRITERIA),
+                dtype=np.float64,
             ).reshape(-1, 2)
         else:
             xy = np.stack([(u - self.u0_px) / self.fx_px, (v - self.v0_px) / self.fy_px], axis=1)
