@@ -32,7 +32,7 @@ from backend.api import (
 )
 from backend.api.security import authorize
 from backend.auth.bootstrap import ensure_first_admin
-from backend.config import Settings
+from backend.config import Settings, load_settings
 from backend.errors import (
     CalibrationError,
     ConflictError,
@@ -67,7 +67,7 @@ _STATUS = {
 
 def create_app(settings: Settings | None = None, *, start_threads: bool = True) -> FastAPI:
     """The console and its API. ``start_threads=False`` leaves the loops to the caller (tests in sim time)."""
-    settings = settings or Settings()
+    settings = settings or load_settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

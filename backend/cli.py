@@ -1,20 +1,45 @@
-"""The ``vergence`` command: ``serve`` (the console) and the offline calibration tools."""
+"""The ``vergence`` command: ``serve`` (the console), ``config``, and the offline tools."""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
+
+from backend.errors import VergenceError
+
+
+def version_text() -> str:
+    """The installed version (from the git tag it was built at) and the schema revision it expects."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from backend.study.db import schema_head
+
+    try:
+        v = version("vergence")
+    except PackageNotFoundError:
+        v = "unknown (not installed: run `make setup`)"
+    return f"vergence {v}\ndatabase schema revision {schema_head()}"
+
+
+class _VersionAction(argparse.Action):
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the version and the database schema revision")
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object, **kwargs: object) -> None:
+        print(version_text())
+        parser.exit()
 
 
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from backend.app import create_app
-    from backend.config import Settings
+    from backend.config import load_settings
 
-    settings = Settings()
+    settings = load_settings()
     settings.data_dir = Path(args.data_dir) if args.data_dir else settings.data_dir
     settings.server.host = args.host
     settings.server.port = args.port
@@ -39,6 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vergence", description="Gaze-controlled assistive robotics console."
     )
+    parser.add_argument("--version", action=_VersionAction)
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="the settings file (TOML); default $VERGENCE_CONFIG_FILE, else ./vergence.toml when there is one",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     serve = sub.add_parser("serve", help="run the console (simulated devices and SQLite by default)")
     serve.add_argument("--host", default="127.0.0.1")
@@ -59,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--lsl", action="store_true", help="publish the 3-D gaze and events as Lab Streaming Layer outlets"
     )
     serve.set_defaults(func=_serve)
+    from backend import config_cli
+
+    config_cli.register(sub)
     from backend.calibration import cli as calibration_cli
 
     calibration_cli.register(sub)
@@ -88,8 +122,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)  # a line per plugin, every start
     args = build_parser().parse_args(argv)
-    result: int = args.func(args)
+    if args.config:
+        from backend.config import CONFIG_FILE_ENV
+
+        os.environ[CONFIG_FILE_ENV] = args.config  # read wherever settings are loaded below
+    try:
+        result: int = args.func(args)
+    except VergenceError as exc:  # bad settings, bad input: the message says what to change
+        print(f"vergence: {exc}", file=sys.stderr)
+        return 2
     return result
 
 

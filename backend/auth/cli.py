@@ -14,10 +14,10 @@ from backend.errors import VergenceError
 def _store(args: argparse.Namespace) -> Any:
     from pathlib import Path
 
-    from backend.config import Settings
+    from backend.config import load_settings
     from backend.study.store import Store
 
-    settings = Settings()
+    settings = load_settings()
     if args.data_dir:
         settings.data_dir = Path(args.data_dir)
     settings.data_dir.mkdir(parents=True, exist_ok=True)

@@ -76,7 +76,9 @@ def _print_text(r: dict[str, Any]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    r = report(Path(args.data_dir))
+    from backend.config import load_settings
+
+    r = report(Path(args.data_dir) if args.data_dir else load_settings().data_dir)
     if args.json:
         print(json.dumps(r, indent=2))
     else:
@@ -90,6 +92,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         help="list every driver by role, whether it can be used here, and the ports and cameras seen",
     )
     p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.add_argument("--data-dir", default="data", help="where the console keeps devices.json (default ./data)")
+    p.add_argument(
+        "--data-dir", default=None, help="where the console keeps devices.json (default: the data_dir setting, ./data)"
+    )
     p.set_defaults(func=_run)
     return p

@@ -114,6 +114,11 @@ def alembic_config(connection: Connection | None = None) -> Config:
     return cfg
 
 
+def schema_head() -> str:
+    """The schema revision this version of Vergence migrates databases to (e.g. "0003")."""
+    return ",".join(sorted(ScriptDirectory.from_config(alembic_config()).get_heads()))
+
+
 def migrate(engine: Engine) -> None:
     """Upgrade the database to the newest revision ("head"); a no-op when it is there.
 

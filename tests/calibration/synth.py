@@ -9,7 +9,9 @@ own rate, lag and timestamp jitter are optional. Deliberately independent of
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -147,3 +149,37 @@ def as_rows(rec: SynthRecording):  # type: ignore[no-untyped-def]
     keep = (rec.t_s >= mt[0]) & (rec.t_s <= mt[-1])
     target = np.column_stack([np.interp(rec.t_s[keep], mt, mx[:, k]) for k in range(3)])
     return CalibrationData(rec.t_s[keep], rec.left_xy_px[keep], rec.right_xy_px[keep], target)
+
+
+def _cell(v: float) -> str:
+    return "" if not np.isfinite(v) else repr(float(v))
+
+
+def write_train_csv(path: Path, rows, n: int | None = None) -> None:  # type: ignore[no-untyped-def]
+    """The first ``n`` of ``rows`` (CalibrationData) as a TRAIN.csv of ``vergence calibration fit``."""
+    from backend.calibration.csvio import TRAIN_COLUMNS
+
+    k = len(rows) if n is None else n
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRAIN_COLUMNS)
+        for i in range(k):
+            w.writerow(
+                [
+                    _cell(rows.t_s[i]),
+                    *map(_cell, rows.left_xy_px[i]),
+                    *map(_cell, rows.right_xy_px[i]),
+                    *map(_cell, rows.target_xyz_cm[i]),
+                ]
+            )
+
+
+def write_input_csv(path: Path, t, left, right) -> None:  # type: ignore[no-untyped-def]
+    """Pupil rows as an INPUT.csv of ``vergence calibration predict``."""
+    from backend.calibration.csvio import TRAIN_COLUMNS
+
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRAIN_COLUMNS[:5])
+        for i in range(len(t)):
+            w.writerow([_cell(t[i]), *map(_cell, left[i]), *map(_cell, right[i])])

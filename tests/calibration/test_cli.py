@@ -13,45 +13,19 @@ from backend.calibration import cli
 from backend.calibration.csvio import OUTPUT_COLUMNS, TRAIN_COLUMNS
 from backend.errors import CalibrationError, InputDataError
 
+from .synth import write_input_csv, write_train_csv
+
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _cell(v: float) -> str:
-    return "" if not np.isfinite(v) else repr(float(v))
-
-
-def _write_train(path: Path, rows, n: int | None = None) -> None:  # type: ignore[no-untyped-def]
-    k = len(rows) if n is None else n
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(TRAIN_COLUMNS)
-        for i in range(k):
-            w.writerow(
-                [
-                    _cell(rows.t_s[i]),
-                    *map(_cell, rows.left_xy_px[i]),
-                    *map(_cell, rows.right_xy_px[i]),
-                    *map(_cell, rows.target_xyz_cm[i]),
-                ]
-            )
-
-
-def _write_input(path: Path, t, left, right) -> None:  # type: ignore[no-untyped-def]
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(TRAIN_COLUMNS[:5])
-        for i in range(len(t)):
-            w.writerow([_cell(t[i]), *map(_cell, left[i]), *map(_cell, right[i])])
 
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory, rows, validation):  # type: ignore[no-untyped-def]
     d = tmp_path_factory.mktemp("cli")
     train = d / "train.csv"
-    _write_train(train, rows)
+    write_train_csv(train, rows)
     rec, _ = validation
     inp = d / "input.csv"
-    _write_input(inp, rec.t_s, rec.left_xy_px, rec.right_xy_px)
+    write_input_csv(inp, rec.t_s, rec.left_xy_px, rec.right_xy_px)
     return d, train, inp, rec
 
 
