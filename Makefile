@@ -63,11 +63,11 @@ lint: setup
 
 # The whole suite, as CI runs it (browser, PostgreSQL, the wheel in a clean venv, long runs).
 test: setup browser-deps postgres-deps lint
-	$(BIN)/pytest -q -n $(JOBS)
+	$(BIN)/pytest -q -n $(JOBS) --dist worksteal
 
 # The quick set for the edit-test loop: everything not marked slow.
 test-fast: setup
-	$(BIN)/pytest -q -n $(JOBS) -m "not slow"
+	$(BIN)/pytest -q -n $(JOBS) --dist worksteal -m "not slow"
 
 bench: setup
 	$(BIN)/python -m benchmarks

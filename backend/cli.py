@@ -124,15 +124,22 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)  # a line per plugin, every start
     args = build_parser().parse_args(argv)
-    if args.config:
-        from backend.config import CONFIG_FILE_ENV
+    from backend.config import CONFIG_FILE_ENV
 
-        os.environ[CONFIG_FILE_ENV] = args.config  # read wherever settings are loaded below
+    before = os.environ.get(CONFIG_FILE_ENV)
+    if args.config:
+        os.environ[CONFIG_FILE_ENV] = args.config  # read wherever the command loads its settings
     try:
         result: int = args.func(args)
     except VergenceError as exc:  # bad settings, bad input: the message says what to change
         print(f"vergence: {exc}", file=sys.stderr)
         return 2
+    finally:
+        # main() also runs in-process (tests, scripts): --config lasts for this command only.
+        if before is None:
+            os.environ.pop(CONFIG_FILE_ENV, None)
+        else:
+            os.environ[CONFIG_FILE_ENV] = before
     return result
 
 

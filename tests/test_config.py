@@ -4,6 +4,7 @@ clear refusals of bad values, and ``vergence config show`` naming where each val
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -110,13 +111,15 @@ def test_show_masks_secrets(monkeypatch: pytest.MonkeyPatch, capsys: pytest.Capt
 
 
 def test_config_flag_and_bad_settings_on_the_command_line(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    monkeypatch.delenv("VERGENCE_CONFIG_FILE", raising=False)
     f = tmp_path / "other.toml"
     f.write_text("[control]\nmax_speed_cm_s = 99\n")
     assert main(["--config", str(f), "config", "show"]) == 2
     err = capsys.readouterr().err
     assert "other.toml: control.max_speed_cm_s = 99" in err and "Traceback" not in err
+    assert "VERGENCE_CONFIG_FILE" not in os.environ  # --config is for that one command only
 
 
 def test_version(capsys: pytest.CaptureFixture[str]) -> None:

@@ -64,6 +64,7 @@ def test_a_bad_token_is_refused_like_none(client: TestClient) -> None:
         assert r.status_code == 401, header
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("role", ["analyst", "clinician", "admin"])
 def test_each_role_gets_exactly_its_routes(client: TestClient, role: str) -> None:
     store = client.app.state.store  # type: ignore[attr-defined]

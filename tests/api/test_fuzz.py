@@ -21,6 +21,8 @@ from backend.app import create_app
 from backend.config import Settings
 from tests.browser.conftest import ServedApp
 
+pytestmark = pytest.mark.slow  # every route, fuzzed: minutes in all
+
 EXAMPLES = 20
 LEFT_OUT = {"DELETE /api/v1/auth/tokens/{token_id}", "PATCH /api/v1/users/{user_id}"}
 # The operations as the app documents them (building the app runs no lifespan: cheap).

@@ -80,6 +80,7 @@ def test_a_bad_layout_is_refused_and_the_stored_one_kept(client: TestClient, cha
     assert client.get("/api/v1/reaching/workspace").json()["layout"]["buttons"][1]["x_px"] != 5000
 
 
+@pytest.mark.slow
 def test_a_run_reaches_every_target_and_is_stored(client: TestClient) -> None:
     pid = client.post("/api/v1/participants", json={"code": "P01"}).json()["id"]
     assert (
@@ -152,6 +153,7 @@ def test_stop_and_emergency_stop(long_run_client: TestClient) -> None:
     assert client.get("/api/v1/reaching/results").json() == []  # abandoned runs are not stored
 
 
+@pytest.mark.slow
 def test_the_plane_is_measured_by_touching_its_corners_and_used_by_the_next_run(client: TestClient) -> None:
     from backend.control.workspace import WorkspacePlane
     from backend.runtime.reaching_rig import HOVER_M, plane_in_base

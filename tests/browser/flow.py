@@ -132,8 +132,12 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
             "() => ['phase-validation','phase-fitting','phase-done'].some(c => document.body.classList.contains(c))",
             timeout=timeout_ms,
         )
-        if "phase-validation" in (screen.evaluate("() => document.body.className") or ""):
-            assert re.search(r"Point \d+ of \d+", screen.locator("#detail").inner_text())
+        # Phase and text read in one go: under load the next poll may change the phase in between.
+        phase, detail = screen.evaluate(
+            "() => [document.body.className, document.querySelector('#detail').textContent]"
+        )
+        if "phase-validation" in (phase or ""):
+            assert re.search(r"Point \d+ of \d+", detail), detail
             screen.screenshot(path=str(artifacts / f"{prefix}03c_participant_screen_validation.png"))
     finally:
         screen.close()

@@ -65,6 +65,7 @@ def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 def test_subprocess_round_trip(files) -> None:  # type: ignore[no-untyped-def]
     d, train, inp, _ = files
     r = _run("fit", str(train), "--method", "poly", "--out", str(d / "sub.model"), cwd=d)
@@ -120,6 +121,7 @@ def test_too_few_valid_rows_is_a_calibration_error(tmp_path: Path) -> None:
     assert not (tmp_path / "m").exists()
 
 
+@pytest.mark.slow
 def test_exit_codes_and_messages_in_a_subprocess(tmp_path: Path, files) -> None:  # type: ignore[no-untyped-def]
     d, _, inp, _ = files
     bad = _bad(tmp_path, "bad.csv", HEADER + "\n0.0,1,2,3,4,5,6,7\n0.1,x,2,3,4,5,6,7\n")

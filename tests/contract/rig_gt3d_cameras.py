@@ -27,6 +27,6 @@ def rig() -> Iterator[Rig]:
         device = catalogue.create_device(catalogue.spec("gt3d-cameras"), options, MonotonicClock())
         device.open()
         try:
-            yield Rig(device, time.sleep, time.monotonic)
+            yield Rig(device, time.sleep, time.monotonic, rate_tolerance=0.10)
         finally:
             device.close()

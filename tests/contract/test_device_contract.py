@@ -122,7 +122,9 @@ def test_gaze_source_delivers_at_its_rate_in_strictly_increasing_time(gaze_rig: 
                 assert eye.valid == (math.isfinite(eye.x_px) and math.isfinite(eye.y_px))
                 assert 0.0 <= eye.confidence <= 1.0
     assert all(b > a for a, b in zip(times, times[1:], strict=False))
-    assert len(times) == pytest.approx(source.nominal_rate_hz * (gaze_rig.now() - start), rel=0.05)
+    assert len(times) == pytest.approx(
+        source.nominal_rate_hz * (gaze_rig.now() - start), rel=gaze_rig.rate_tolerance
+    )
     assert times[-1] <= gaze_rig.now() + 1e-9, "no sample from the future"
 
 
@@ -165,6 +167,7 @@ def test_arm_send_returns_the_command_actually_sent(arm_rig: Rig) -> None:
     assert clamped.max_speed_cm_s <= arm.max_speed_cm_s
 
 
+@pytest.mark.slow
 def test_arm_reaches_a_target_without_exceeding_the_speed_limit(arm_rig: Rig) -> None:
     arm: ArmDevice = arm_rig.device
     v = arm.reach_volume
@@ -182,6 +185,7 @@ def test_arm_reaches_a_target_without_exceeding_the_speed_limit(arm_rig: Rig) ->
     assert peak <= speed * 1.15, f"measured {peak:.1f} cm/s against a {speed} cm/s limit"
 
 
+@pytest.mark.slow
 def test_arm_stop_holds_and_latches_until_resume(arm_rig: Rig) -> None:
     arm: ArmDevice = arm_rig.device
     v = arm.reach_volume

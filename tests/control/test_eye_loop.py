@@ -157,6 +157,7 @@ def test_the_loop_gives_the_controller_the_eye_as_it_was_at_exposure() -> None:
 
 
 # -- the closed loop on the bumpy lap -----------------------------------------------------------------
+@pytest.mark.slow
 def test_closed_loop_keeps_the_error_small_with_vor_and_is_worse_without() -> None:
     on = eye_cli.run_sim_eye(16.0, vor=True, tracker="truth", seed=0)
     off = eye_cli.run_sim_eye(16.0, vor=False, tracker="truth", seed=0)

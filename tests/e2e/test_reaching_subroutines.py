@@ -11,6 +11,8 @@ from backend.runtime.reaching import ReachingSession
 from backend.runtime.reaching_rig import ReachingWorld, default_panel
 from backend.study.reaching_task import Subroutine, schedule
 
+pytestmark = pytest.mark.slow  # whole reaching runs in MuJoCo
+
 PATTERN = (0, 2, 4)
 
 

@@ -233,6 +233,7 @@ def test_zero_zero_is_loss_by_default_for_pixels_only(tmp_path: Path) -> None:
     assert main(["events", str(inp), "--rate-hz", "500", "--keep-zero", "--zero-is-loss", "--out", str(out)]) == 2
 
 
+@pytest.mark.slow
 def test_console_entry_runs_in_a_subprocess(trace: Trace, tmp_path: Path, deg_labels: np.ndarray) -> None:
     inp = _write_trace(tmp_path / "in.csv", trace)
     out = tmp_path / "out.csv"

@@ -46,6 +46,7 @@ def test_availability_names_what_is_missing() -> None:
         catalogue.spec("kinect")
 
 
+@pytest.mark.slow
 def test_the_console_works_without_the_optional_packages(tmp_path: Path) -> None:
     """In a fresh interpreter where pylsl, pyzmq and msgpack cannot be imported: those drivers are
     listed as unusable with the reason, and the console serves its device API and pages."""
