@@ -217,9 +217,15 @@ def test_a_camera_that_stops_is_an_unplug_and_its_return_a_replug(tmp_path: Path
         assert wait_for(lambda: device.status().health is DeviceHealth.DEGRADED)
         status = device.status()
         assert "left camera gives no frames" in status.detail and "USB cable" in status.detail
-        device.poll()
+        # Pairs of frames captured before the unplug may still be on their way on a busy machine:
+        # they are real (a valid left eye), never an invented closed left eye ...
+        drained = device.poll()
+        time.sleep(0.1)
+        drained += device.poll()
+        assert all(s.left.valid for s in drained)
+        # ... and then nothing comes: no pairs without the left camera.
         time.sleep(0.05)
-        assert device.poll() == []  # no pairs without the left eye, and no invented closed eyes
+        assert device.poll() == []
         # replugged (a new file at the path), and the right camera's file too
         _video(left, left_img)
         _video(right, right_img)
