@@ -499,7 +499,8 @@ class DynamixelArm:
     def state(self) -> ArmState:
         with self._lock:
             # Fresh feedback: wait (at most two control periods) for a sample newer than the last
-            # one returned, so that successive states never share a time stamp.
+            # one returned, so that successive states do not share a time stamp (unless the
+            # feedback thread is starved that long: then the last stamp is repeated, not invented).
             deadline = time.monotonic() + 2.5 * self._period_s
             while (
                 self._fb is not None

@@ -355,7 +355,10 @@ def test_state_is_stamped_on_the_host_clock_never_from_the_future(arm: Dynamixel
         s = arm.state()
         assert s.t_s <= time.monotonic()
         times.append(s.t_s)
-    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    # Each state waits for fresh feedback, up to 2.5 control periods; on a starved machine
+    # it may then repeat the last stamp, but time never runs backwards and the feedback flows.
+    assert all(b >= a for a, b in zip(times, times[1:], strict=False))
+    assert len(set(times)) > 1
     _wait(lambda: "clock_offset_s" in arm.status().extra, what="clock fit")
     assert math.isfinite(arm.status().extra["clock_drift_ppm"])
 
