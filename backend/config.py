@@ -96,7 +96,15 @@ class ControlSettings(_Section):
     max_speed_cm_s: float = Field(10.0, gt=0.0, le=30.0, description="Speed limit of the arm's set-points [cm/s].")
     gaze_watchdog_s: float = Field(0.5, gt=0.0, description="The arm stops when no valid gaze has arrived for this long [s].")
     min_move_cm: float = Field(
-        1.0, ge=0.0, description="A target closer than this to the arm's current goal is not a new command [cm]."
+        1.0,
+        ge=0.0,
+        description="A target closer than this to the arm's goal or position is never a new command [cm] (a floor under the GP-sd test).",
+    )
+    same_target_confidence: float = Field(
+        0.95,
+        gt=0.5,
+        lt=1.0,
+        description="A fixation inside this share of the GP's uncertainty ellipsoid around the arm's goal or position is the same target, not a new move (0.95: 2.8 sd).",
     )
     arrival_tolerance_cm: float = Field(1.0, gt=0.0, description="Distance from the goal at which a move counts as arrived [cm].")
 

@@ -676,6 +676,15 @@ class SimParticipant:
         if not duration_s > 0:
             raise ValueError(f"wink duration must be > 0 s, got {duration_s}")
         self._lids[0 if eye == "left" else 1].append((start_s, start_s + duration_s))
+        # A deliberate wink holds off the spontaneous blinks (both lids under voluntary control):
+        # a blink due during it, or just around it, comes after it instead.
+        p = self.params
+        guard_s = p.lid_closing_s + p.blink_duration_max_s
+        if (
+            self._blink_rate_per_s > 0
+            and start_s - guard_s <= self._next_blink_onset_s <= start_s + duration_s + guard_s
+        ):
+            self._next_blink_onset_s = start_s + duration_s + guard_s
         logger.debug("wink of the %s eye scheduled at %.3f s for %.3f s", eye, start_s, duration_s)
 
     def set_head_offset(self, translation_cm: Vec3, rotation_deg: Vec3 = _ZERO3) -> None:

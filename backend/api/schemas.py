@@ -132,6 +132,7 @@ class EventOut(BaseModel):
 class RefusalOut(BaseModel):
     reason: str
     t_s: float
+    count: int = Field(1, description="how many times in a row this rule refused (logged once, then counted)")
 
 
 class ArmOut(BaseModel):
@@ -149,6 +150,10 @@ class ControlStateOut(BaseModel):
     calibration_id: int | None
     gaze: GazeOut | None
     fixation_progress: float
+    phase: Literal["stopped", "waiting", "moving", "at_target"] = Field(
+        description="stopped: live control is off; waiting: nothing commanded since Start, the arm holds "
+        "until the participant fixates a new target; moving: on its way; at_target: there, holding"
+    )
     last_command: CommandOut | None
     last_refusal: RefusalOut | None
     arm: ArmOut
@@ -166,8 +171,11 @@ class ControlStateOut(BaseModel):
             calibration_id=s.calibration_id,
             gaze=GazeOut.of(c.gaze) if c else None,
             fixation_progress=c.fixation_progress if c else 0.0,
+            phase=c.phase if c else "stopped",
             last_command=CommandOut.of(c.last_command) if c else None,
-            last_refusal=RefusalOut(reason=refusal.detail, t_s=refusal.t_s) if refusal else None,
+            last_refusal=RefusalOut(reason=refusal.detail, t_s=refusal.t_s, count=max(c.refusal_count, 1))
+            if c and refusal
+            else None,
             arm=ArmOut(
                 ee_xyz_cm=tuple(s.arm.ee_xyz_cm), gripper=s.arm.gripper.value, moving=s.arm.moving, stopped=s.arm.stopped
             ),

@@ -3,7 +3,14 @@
 Per sample: the calibration predicts the 3-D gaze point and its sd; a long fixation
 (dwell detector) moves the end point there; a wink toggles the gripper. New targets
 are inhibited while the arm is still on its way; every command passes the safety
-supervisor. ``on_sample`` is the hot path (target: p99 <= 1 ms per sample in process),
+supervisor.
+
+The cursor starts *waiting*: it commands nothing until a fixation qualifies, i.e. lasts the
+dwell time, passes the supervisor, and is a new target. A fixation is not a new target when
+it lies within the GP's own uncertainty of the current goal, or of where the arm already is
+(looking at the gripper, or at the object it has just reached): the estimate's wandering
+within its sd is not the participant asking for a move. A refusal is logged once, then
+counted until its reason changes, so the event log stays readable. ``on_sample`` is the hot path (target: p99 <= 1 ms per sample in process),
 ``tick`` runs at the control rate for the watchdog and arrival bookkeeping.
 
 No threads here: the runtime calls ``on_sample`` from the gaze loop and ``tick`` from
@@ -13,14 +20,17 @@ the control loop; a lock keeps the two consistent.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
+
+from scipy.stats import chi2
 
 from backend.control.intents import MoveTo
-from backend.control.safety import Approved, SafetySupervisor
+from backend.control.safety import Approved, Refused, SafetySupervisor
 from backend.devices import ArmDevice
 from backend.gaze.binocular import BinocularDwellDetector
 from backend.gaze.events import Blink, Fixation, Wink
@@ -31,6 +41,30 @@ log = logging.getLogger(__name__)
 
 # Slack on top of distance / speed before a move counts as blocked [s].
 _ARRIVAL_GRACE_S = 3.0
+# The window of per-sample estimates whose scatter is added to a fixation's GP sd [s].
+_SCATTER_WINDOW_S = 1.0
+
+CursorPhase = Literal["waiting", "moving", "at_target"]
+
+
+def same_target_radius(confidence: float) -> float:
+    """Mahalanobis radius holding ``confidence`` of a 3-D Gaussian estimate (chi-square, 3 dof):
+    2.80 sd for 0.95. Two estimates closer than this, in units of their combined sd, are one target."""
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be between 0 and 1, got {confidence}")
+    return float(math.sqrt(chi2.ppf(confidence, df=3)))
+
+
+def within_uncertainty(a: Vec3, sd_a: Vec3, b: Vec3, sd_b: Vec3, radius: float) -> bool:
+    """Whether ``a`` and ``b`` lie within ``radius`` combined sds of each other (per axis, the
+    variances add: two independent estimates of one point)."""
+    d2 = 0.0
+    for da, sa, sb in zip(a - b, sd_a, sd_b, strict=True):
+        var = sa * sa + sb * sb
+        if var <= 0.0:
+            return da == 0.0
+        d2 += da * da / var
+    return d2 <= radius * radius
 
 
 class GazeMapper(Protocol):
@@ -60,8 +94,18 @@ class CursorSnapshot:
     fixation_progress: float
     last_command: IssuedCommand | None
     last_refusal: ControlEvent | None
+    refusal_count: int  # how many times in a row ``last_refusal``'s rule refused (0: none)
     events: tuple[ControlEvent, ...]
     busy: bool
+    phase: CursorPhase
+
+
+@dataclass(slots=True)
+class _RefusalRun:
+    code: str
+    first_t_s: float
+    last_t_s: float
+    count: int = 1
 
 
 class GazeCursor:
@@ -78,6 +122,7 @@ class GazeCursor:
         wink_max_s: float = 0.8,
         min_move_cm: float = 1.0,
         arrival_tolerance_cm: float = 1.0,
+        same_target_confidence: float = 0.95,
     ) -> None:
         self.mapper = mapper
         self.supervisor = supervisor
@@ -86,13 +131,23 @@ class GazeCursor:
         self.winks = WinkDetector(wink_min_s, wink_max_s)
         self.min_move_cm = min_move_cm
         self.arrival_tolerance_cm = arrival_tolerance_cm
+        self.same_target_radius = same_target_radius(same_target_confidence)
         self._lock = threading.Lock()
         self._gaze: GazePoint | None = None
         self._goal_cm: Vec3 | None = None
+        # The last target commanded and its GP sd: it stays the current target after the arm
+        # arrives, so that the estimate wandering around it is not a new one.
+        self._target: GazePoint | None = None
+        self._commanded = False  # any command since start: until then the cursor is waiting
+        self._refusals: _RefusalRun | None = None
+        # The watchdog's own hold: the participant's next qualifying fixation resumes it. A stop
+        # made by anyone else (the driver, an emergency stop) is never resumed from here.
+        self._held_by_watchdog = False
         self._gripper_closed = arm.state().gripper is GripperState.CLOSED
         self._last_command: IssuedCommand | None = None
         self._last_refusal: ControlEvent | None = None
-        self._events: deque[ControlEvent] = deque(maxlen=50)
+        self._events: deque[ControlEvent] = deque(maxlen=200)
+        self._recent: deque[GazePoint] = deque()
         self._watchdog_tripped = False
         self._goal_deadline_s = 0.0
         # Observers of every calibrated gaze point and every event (the LSL outlets). Called on
@@ -109,6 +164,9 @@ class GazeCursor:
                 gaze = self.mapper.predict_one(sample)
                 if gaze is not None:
                     self._gaze = gaze
+                    self._recent.append(gaze)
+                    while self._recent and self._recent[0].t_s < gaze.t_s - _SCATTER_WINDOW_S:
+                        self._recent.popleft()
                     self.supervisor.gaze_seen(sample.t_s)
                     self._watchdog_tripped = False
                     for on_point in self.point_listeners:
@@ -137,19 +195,24 @@ class GazeCursor:
         point = self.mapper.predict_one(centroid)
         if point is None:
             return None
-        if self._busy(t):
+        point = GazePoint(point.t_s, point.xyz_cm, self._fixation_sd(point, fixation.t_start_s))
+        busy = self._busy(t)
+        if self._is_current_target(point):
+            return None  # the same target, seen again within its uncertainty: not a new command
+        if busy:
             self._log(ControlEvent(t, "inhibited", "fixation ignored: the arm is still moving"))
-            return None
-        if self._goal_cm is not None and point.xyz_cm.distance_to(self._goal_cm) < self.min_move_cm:
             return None
         verdict = self.supervisor.check_move(MoveTo(t, point.xyz_cm, point.sd_cm))
         if not isinstance(verdict, Approved):
-            self._refuse(t, verdict.reason)
+            self._refuse(t, verdict)
             return None
-        if self.arm.state().stopped:
-            self.arm.resume()
+        if not self._may_command(t):
+            return None
         sent = self.arm.send(ArmCommand(t, verdict.xyz_cm, None, verdict.max_speed_cm_s))
+        self._close_refusals()
+        self._commanded = True
         self._goal_cm = sent.xyz_cm
+        self._target = GazePoint(t, sent.xyz_cm, point.sd_cm)
         distance_cm = self.arm.state().ee_xyz_cm.distance_to(sent.xyz_cm)
         self._goal_deadline_s = t + distance_cm / sent.max_speed_cm_s + _ARRIVAL_GRACE_S
         cmd = IssuedCommand(t, "move", sent.xyz_cm, None)
@@ -164,14 +227,16 @@ class GazeCursor:
         t = wink.t_end_s
         refusal = self.supervisor.check_gripper()
         if refusal is not None:
-            self._refuse(t, refusal.reason)
+            self._refuse(t, refusal)
+            return None
+        if not self._may_command(t):
             return None
         closed = not self._gripper_closed
         state = self.arm.state()
-        if state.stopped:
-            self.arm.resume()
         where = self._goal_cm if self._goal_cm is not None else state.ee_xyz_cm
         self.arm.send(ArmCommand(t, where, closed, self.supervisor.max_speed_cm_s))
+        self._close_refusals()
+        self._commanded = True
         self._gripper_closed = closed
         cmd = IssuedCommand(t, "gripper", None, closed)
         self._last_command = cmd
@@ -188,8 +253,11 @@ class GazeCursor:
         with self._lock:
             if not self._watchdog_tripped and self.supervisor.gaze_stale(now_s):
                 self._watchdog_tripped = True
-                self.arm.stop()
+                if not self.arm.state().stopped:
+                    self.arm.stop()
+                    self._held_by_watchdog = True
                 self._goal_cm = None
+                self._target = None  # halted short of it: fixating it again must re-command
                 self._log(
                     ControlEvent(
                         now_s,
@@ -200,16 +268,76 @@ class GazeCursor:
 
     def snapshot(self) -> CursorSnapshot:
         with self._lock:
+            phase: CursorPhase = (
+                "waiting" if not self._commanded else "moving" if self._goal_cm is not None else "at_target"
+            )
             return CursorSnapshot(
                 gaze=self._gaze,
                 fixation_progress=self.dwell.progress,
                 last_command=self._last_command,
                 last_refusal=self._last_refusal,
+                refusal_count=self._refusals.count if self._refusals is not None else 0,
                 events=tuple(self._events),
                 busy=self._goal_cm is not None,
+                phase=phase,
             )
 
     # -- helpers ------------------------------------------------------------------------
+    def _fixation_sd(self, point: GazePoint, since_s: float) -> Vec3:
+        """The fixation's uncertainty: the GP's predictive sd and the scatter of the per-sample
+        estimates during the fixation (at most its last second), added in quadrature. The GP's sd alone says how well
+        the calibration covers the point; the scatter says how much the estimate of this
+        fixation actually wanders (noise, drift, vergence settling), which the GP cannot know."""
+        recent = [g for g in self._recent if g.t_s >= since_s]
+        if len(recent) < 3:
+            return point.sd_cm
+        n = len(recent)
+        out = []
+        for axis in range(3):
+            values = [g.xyz_cm[axis] for g in recent]
+            mean = sum(values) / n
+            scatter2 = sum((v - mean) ** 2 for v in values) / (n - 1)
+            out.append(math.sqrt(point.sd_cm[axis] ** 2 + scatter2))
+        return Vec3(*out)
+
+    def _is_current_target(self, point: GazePoint) -> bool:
+        """Whether ``point`` is the last target (on the way there or arrived), or where the arm is,
+        within the GP's uncertainty (the sds add: both are estimates) or ``min_move_cm``."""
+        arm_xyz = self.arm.state().ee_xyz_cm
+        refs = [(arm_xyz, Vec3(0.0, 0.0, 0.0))]  # the arm's position is measured, not estimated
+        if self._target is not None:
+            refs.append((self._target.xyz_cm, self._target.sd_cm))
+        return any(
+            point.xyz_cm.distance_to(where) < self.min_move_cm
+            or within_uncertainty(point.xyz_cm, point.sd_cm, where, sd, self.same_target_radius)
+            for where, sd in refs
+        )
+
+    def _may_command(self, t_s: float) -> bool:
+        """Whether the arm takes commands now. Its latch is cleared here only when it was this
+        cursor's watchdog that set it: the participant's qualifying fixation is the deliberate
+        resume. Any other stop (its driver, an emergency stop) waits for a person."""
+        if not self.arm.state().stopped:
+            self._held_by_watchdog = False
+            return True
+        if self._held_by_watchdog:
+            self.arm.resume()
+            self._held_by_watchdog = False
+            self._log(
+                ControlEvent(
+                    t_s, "resumed", "gaze is back and a target was fixated: the watchdog's hold is released"
+                )
+            )
+            return True
+        self._refuse(
+            t_s,
+            Refused(
+                "arm_stopped",
+                "the arm is stopped by its driver or a stop button: check it, reset the stop, then start live control again",
+            ),
+        )
+        return False
+
     def _busy(self, t_s: float) -> bool:
         """Whether the arm is still on its way to the last goal (clears the goal on arrival)."""
         if self._goal_cm is None:
@@ -218,6 +346,7 @@ class GazeCursor:
         if state.stopped:
             # Stopped (emergency stop, watchdog): the old goal is void; what comes next is judged afresh.
             self._goal_cm = None
+            self._target = None
             return False
         if not state.moving and state.ee_xyz_cm.distance_to(self._goal_cm) <= self.arrival_tolerance_cm:
             self._log(ControlEvent(t_s, "arrived", "at the gaze target"))
@@ -227,13 +356,35 @@ class GazeCursor:
             # Blocked (an obstacle, a joint limit): give the participant their control back.
             self._log(ControlEvent(t_s, "arrived", "target not reached in time; ready for a new one"))
             self._goal_cm = None
+            self._target = None
             return False
         return True
 
-    def _refuse(self, t_s: float, reason: str) -> None:
-        event = ControlEvent(t_s, "refused", reason)
+    def _refuse(self, t_s: float, refused: Refused) -> None:
+        """Log the first refusal by a rule; count the repeats until another rule refuses or a
+        command goes out, then log how many there were."""
+        event = ControlEvent(t_s, "refused", refused.reason)
         self._last_refusal = event
+        run = self._refusals
+        if run is not None and run.code == refused.code:
+            run.count += 1
+            run.last_t_s = t_s
+            return
+        self._close_refusals()
+        self._refusals = _RefusalRun(refused.code, t_s, t_s)
         self._log(event)
+
+    def _close_refusals(self) -> None:
+        run, self._refusals = self._refusals, None
+        if run is not None and run.count > 1:
+            self._log(
+                ControlEvent(
+                    run.last_t_s,
+                    "refused",
+                    f"refused {run.count - 1} more time{'s' if run.count > 2 else ''} for the same reason "
+                    f"from {run.first_t_s:.1f} s to {run.last_t_s:.1f} s",
+                )
+            )
 
     def _log(self, event: ControlEvent) -> None:
         self._events.append(event)

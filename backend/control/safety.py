@@ -28,7 +28,8 @@ class Approved:
 
 @dataclass(frozen=True, slots=True)
 class Refused:
-    reason: str
+    code: str  # which rule: "estop", "not_finite", "outside_volume", "uncertain"; repeats are counted by it
+    reason: str  # the sentence for the clinician: what was refused and what to do
 
 
 class SafetySupervisor:
@@ -72,25 +73,27 @@ class SafetySupervisor:
     # -- commands ---------------------------------------------------------------------
     def check_move(self, intent: MoveTo) -> Approved | Refused:
         if self.estopped:
-            return Refused("emergency stop is active: reset it before moving the arm")
+            return Refused("estop", "emergency stop is active: reset it before moving the arm")
         p = intent.xyz_cm
         if not all(math.isfinite(v) for v in p):
-            return Refused("gaze point is not a number")
+            return Refused("not_finite", "gaze point is not a number")
         if not self.volume.contains(p):
             return Refused(
+                "outside_volume",
                 f"target ({p.x:.1f}, {p.y:.1f}, {p.z:.1f}) cm is outside the work volume; "
-                "look at a point inside it"
+                "look at a point inside it",
             )
         if intent.sd_cm is not None:
             sd = intent.sd_cm.norm()
             if not math.isfinite(sd) or sd > self.max_sd_cm:
                 return Refused(
+                    "uncertain",
                     f"gaze uncertainty {sd:.1f} cm is above the {self.max_sd_cm:.1f} cm limit; "
-                    "the calibration does not cover this point well: recalibrate or look again"
+                    "the calibration does not cover this point well: recalibrate or look again",
                 )
         return Approved(p, self.max_speed_cm_s)
 
     def check_gripper(self) -> Refused | None:
         if self.estopped:
-            return Refused("emergency stop is active: reset it before using the gripper")
+            return Refused("estop", "emergency stop is active: reset it before using the gripper")
         return None

@@ -330,6 +330,9 @@ class VergenceSystem:
 
     # -- live control ---------------------------------------------------------------------
     def start_control(self, participant_id: int) -> ControlState:
+        """Start live control, waiting: nothing moves until the participant fixates a new target."""
+        if self.supervisor.estopped:
+            raise ConflictError("the emergency stop is active: reset it when it is safe, then start live control")
         record = self.store.accepted_calibration(participant_id)
         self.require_connected("gaze", "arm")
         model = load_model(self.store.calibration_model(record.id))
@@ -350,9 +353,15 @@ class VergenceSystem:
                 wink_max_s=c.wink_max_s,
                 min_move_cm=c.min_move_cm,
                 arrival_tolerance_cm=c.arrival_tolerance_cm,
+                same_target_confidence=c.same_target_confidence,
             )
-            if self.sim is not None and not self.sim.table_set:
-                self.sim.set_table()
+            if self.sim is not None:
+                if not self.sim.table_set:
+                    self.sim.set_table()
+                if self.sim.attending == "marker":
+                    # Following the marker was the calibration's instruction; now the simulated
+                    # participant looks at nothing in particular until told to look at something.
+                    self.sim.attend(None)
             outlets = self.lsl_outlets
             if outlets is not None and outlets.available:
                 cursor.point_listeners.append(outlets.publish_gaze)
@@ -366,20 +375,24 @@ class VergenceSystem:
         self.record_event("control_started", {"participant_id": participant_id, "calibration_id": record.id})
         return self.control_state()
 
-    def stop_control(self) -> ControlState:
+    def stop_control(self, reason: str = "stopped by the operator") -> ControlState:
         with self._lock:
             cursor = self._cursor
             if cursor is not None:
                 self.gaze_topic.unsubscribe(cursor.on_sample)
                 self.arm.stop()
-                self.record_event("control_stopped", {})
+                self.record_event("control_stopped", {"reason": reason})
             self._cursor = None
         return self.control_state()
 
     def emergency_stop(self) -> ControlState:
+        """Halt everything that moves the arm, latched. Live control and a calibration end with
+        it, so that resetting the stop can never restart motion (ISO 13850; IEC 60204-1
+        9.2.5.4): after the reset the operator starts again."""
         # Order matters: latch first so nothing in flight can re-command the arm.
         self.supervisor.emergency_stop()
         self.arm.stop()
+        self.stop_control("emergency stop")
         run = self._calibration
         if run is not None and run.active:
             run.cancel("emergency stop")
@@ -387,8 +400,12 @@ class VergenceSystem:
         return self.control_state()
 
     def reset_emergency_stop(self) -> ControlState:
-        self.supervisor.reset_emergency_stop()
+        """Release the latch; nothing starts: live control and calibration stay stopped, and the
+        arm holds where it is until someone starts them again."""
+        # The arm's latch first: if it cannot clear (its link is down) the stop stays latched and
+        # the error says what to fix. Clearing it sets no goal: the arm keeps its position.
         self.arm.resume()
+        self.supervisor.reset_emergency_stop()
         self.record_event("emergency_stop_reset", {})
         return self.control_state()
 

@@ -34,7 +34,7 @@ bindEmergencyStopKeys(emergencyStop, $("#key-hint"));
 resetBtn.addEventListener("click", async () => {
   try {
     render(await api("/control/estop/reset", { method: "POST" }));
-    showNotice(controlError, "", null, null);
+    showNotice(controlError, "info", "The emergency stop is reset.", "Live control stays stopped and the arm holds where it is: press Start live control when it is safe.");
   } catch (err) {
     showNotice(controlError, "error", "The emergency stop could not be reset.", err.message);
   }
@@ -77,14 +77,21 @@ function describeCommand(c) {
   return `${c.kind} · t = ${fmt(c.t_s)} s`;
 }
 
+const PHASE_TEXT = {
+  waiting: "waiting — the arm holds until the participant fixates a new target.",
+  moving: "moving to the fixated target.",
+  at_target: "at the target — holding until the participant fixates a new one.",
+};
+
 function render(s) {
   lastState = s;
+  banner.dataset.phase = s.estopped ? "estopped" : s.phase;
   if (s.estopped) {
     banner.className = "state-banner state-estop";
     banner.textContent = "EMERGENCY STOP active — the arm is stopped. Press “Reset emergency stop” when it is safe to continue.";
   } else if (s.running) {
     banner.className = "state-banner state-running";
-    banner.textContent = `Running — participant ${participantCode(s.participant_id)}, calibration #${s.calibration_id}`;
+    banner.textContent = `Running — participant ${participantCode(s.participant_id)}, calibration #${s.calibration_id}: ${PHASE_TEXT[s.phase] || s.phase}`;
   } else {
     banner.className = "state-banner state-idle";
     banner.textContent = "Stopped — choose a participant and press Start live control.";
@@ -104,7 +111,8 @@ function render(s) {
   fixBar.setAttribute("aria-valuenow", String(Math.round(100 * fix)));
   fixBar.classList.toggle("ok", fix >= 1);
   $("#last-command").textContent = describeCommand(s.last_command);
-  $("#last-refusal").replaceChildren(s.last_refusal ? el("span", { class: "field-error", style: "margin:0" }, `${s.last_refusal.reason} · t = ${fmt(s.last_refusal.t_s)} s`) : "–");
+  const r = s.last_refusal;
+  $("#last-refusal").replaceChildren(r ? el("span", { class: "field-error", style: "margin:0" }, `${r.reason}${r.count > 1 ? ` (${r.count} times in a row)` : ""} · t = ${fmt(r.t_s)} s`) : "–");
   const arm = s.arm || {};
   $("#gripper").replaceChildren(el("span", { class: `badge ${arm.gripper === "closed" ? "badge-pending" : "badge-neutral"}` }, arm.gripper || "–"));
   $("#arm").textContent = arm.ee_xyz_cm ? `${arm.stopped ? "stopped" : arm.moving ? "moving" : "still"} at (${fmtVec(arm.ee_xyz_cm)}) cm` : "–";

@@ -114,3 +114,96 @@ def test_the_watchdog_stops_the_arm_when_gaze_goes_stale(rig) -> None:  # type: 
     run(1.5)
     assert arm.state().stopped
     assert any(e.kind == "watchdog" for e in cursor.snapshot().events)
+
+
+def test_after_the_watchdog_a_fixated_target_resumes_but_another_stop_is_never_resumed(rig) -> None:  # type: ignore[no-untyped-def]
+    world, cursor, _sup, arm, run = rig
+    world.attend(Vec3(15.0, 38.0, 28.0))
+    run(0.6)
+    world.participant.schedule_blink(world.clock.now(), 1.5)
+    run(2.0)
+    assert arm.state().stopped  # the watchdog's hold
+    world.attend(Vec3(-10.0, 25.0, 10.0))
+    moves = [c for c in run(2.0) if c.kind == "move"]
+    assert len(moves) == 1 and not arm.state().stopped  # the participant's fixation resumed it
+    assert any(e.kind == "resumed" for e in cursor.snapshot().events)
+
+    arm.stop()  # a stop the cursor did not make (its driver, a stop button)
+    world.attend(Vec3(10.0, 35.0, 20.0))
+    assert [c for c in run(3.0) if c.kind == "move"] == []
+    assert arm.state().stopped
+    snap = cursor.snapshot()
+    assert snap.last_refusal is not None and "the arm is stopped" in snap.last_refusal.detail
+
+
+def test_live_control_waits_while_the_participant_looks_at_the_gripper(rig) -> None:  # type: ignore[no-untyped-def]
+    """Start: the participant still watches the marker on the gripper (as after calibration)."""
+    world, cursor, _sup, arm, run = rig
+    start = arm.state().ee_xyz_cm
+    assert cursor.snapshot().phase == "waiting"
+    world.attend("marker")
+    assert [c for c in run(5.0) if c.kind == "move"] == []
+    assert arm.state().ee_xyz_cm.distance_to(start) < 0.2
+    assert cursor.snapshot().phase == "waiting"
+    world.attend(Vec3(-8.0, 30.0, 15.0))  # a real target: now it moves
+    assert len([c for c in run(4.0) if c.kind == "move"]) == 1
+    assert cursor.snapshot().phase in ("moving", "at_target")
+
+
+def _fixate_with_blinks(world, run, seconds: float) -> list:  # type: ignore[no-untyped-def]
+    """Hold the gaze, blinking once a second: each blink ends a fixation, as in a real
+    participant, so the same stare gives a new fixation every second."""
+    issued = []
+    for _ in range(int(seconds)):
+        world.participant.schedule_blink(world.clock.now() + 0.1, 0.15)
+        issued += run(1.0)
+    return issued
+
+
+class _WanderingEstimate:
+    """The exact calibration, with the slow wander a real estimate has (a circle of
+    ``wander_cm`` in x-y, period 1.3 s) and a stated predictive sd."""
+
+    def __init__(self, inner: PolynomialCalibration, sd_cm: float, wander_cm: float) -> None:
+        self.inner, self.sd, self.wander_cm = inner, Vec3(sd_cm, sd_cm, sd_cm), wander_cm
+
+    def predict_one(self, sample):  # type: ignore[no-untyped-def]
+        p = self.inner.predict_one(sample)
+        if p is None:
+            return None
+        phase = 2.0 * np.pi * sample.t_s / 1.3
+        offset = Vec3(self.wander_cm * np.cos(phase), self.wander_cm * np.sin(phase), 0.0)
+        xyz = Vec3(*(a + b for a, b in zip(p.xyz_cm, offset, strict=True)))
+        return type(p)(p.t_s, xyz, self.sd)
+
+
+@pytest.mark.parametrize(("sd_cm", "one_target"), [(0.8, True), (0.15, False)])
+def test_wandering_inside_the_gp_sd_is_one_target(rig, sd_cm: float, one_target: bool) -> None:  # type: ignore[no-untyped-def]
+    """Issue 13: the arm re-commanded 1-2 cm moves every 0.5-1 s on one object. A new target
+    within the estimate's own uncertainty is the same target; how far is set by the sd."""
+    world, cursor, _sup, arm, run = rig
+    cursor.mapper = _WanderingEstimate(cursor.mapper, sd_cm=sd_cm, wander_cm=1.2)
+    world.attend(Vec3(-8.0, 30.0, 15.0))
+    moves = [c for c in _fixate_with_blinks(world, run, 10.0) if c.kind == "move"]
+    if one_target:
+        assert len(moves) == 1
+    else:  # a confident estimate that moves 2.4 cm is a new place each time
+        assert len(moves) >= 3
+
+
+def test_a_refusal_is_logged_once_then_counted_until_the_reason_changes(rig) -> None:  # type: ignore[no-untyped-def]
+    world, cursor, _sup, arm, run = rig
+    world.attend(Vec3(35.0, 30.0, 15.0))  # outside the volume, fixated for 6 s
+    _fixate_with_blinks(world, run, 6.0)
+    snap = cursor.snapshot()
+    refused = [e for e in snap.events if e.kind == "refused"]
+    assert len(refused) == 1 and "outside the work volume" in refused[0].detail
+    assert snap.refusal_count >= 4  # every fixation was refused, and counted
+    world.attend(Vec3(-8.0, 30.0, 15.0))
+    run(3.0)
+    events = cursor.snapshot().events
+    summary = [e for e in events if e.kind == "refused"][-1]
+    assert f"refused {snap.refusal_count - 1} more times" in summary.detail
+    kinds = [e.kind for e in events]
+    assert kinds.index("move") > kinds.index("refused")
+    assert cursor.snapshot().refusal_count == 0

@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 
 from backend.config import Settings
+from backend.errors import ConflictError
 from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 from backend.types import GripperState
@@ -110,7 +111,7 @@ def test_a_participant_calibrates_fixates_an_object_and_winks_to_grasp_it(system
     assert state.arm.ee_xyz_cm.distance_to(world.object_positions_cm()[target_name]) < 2.0
 
 
-def test_emergency_stop_halts_the_arm_mid_move_and_refuses_commands(system: VergenceSystem) -> None:
+def test_emergency_stop_halts_the_arm_mid_move_and_its_reset_starts_nothing(system: VergenceSystem) -> None:
     world = system.sim
     assert world is not None
     participant = system.store.create_participant("E2E02")
@@ -131,5 +132,21 @@ def test_emergency_stop_halts_the_arm_mid_move_and_refuses_commands(system: Verg
     state = system.control_state()
     assert state.estopped and state.arm.stopped
     assert state.arm.ee_xyz_cm.distance_to(held) < 0.5
-    assert state.cursor is not None and state.cursor.last_refusal is not None
-    assert "emergency stop" in state.cursor.last_refusal.detail
+    assert not state.running and state.cursor is None  # the stop ended live control
+    with pytest.raises(ConflictError, match="emergency stop is active"):
+        system.start_control(participant.id)
+
+    # The reset releases the latch and starts nothing: the participant keeps fixating the blue
+    # block, and the arm stays where the stop left it until the operator starts again.
+    system.reset_emergency_stop()
+    system.step_sim(4.0)
+    state = system.control_state()
+    assert not state.estopped and not state.running
+    assert not state.arm.moving and state.arm.ee_xyz_cm.distance_to(held) < 0.5
+
+    system.start_control(participant.id)
+    for _ in range(100):
+        system.step_sim(0.1)
+        if system.arm.state().moving:
+            break
+    assert system.arm.state().moving  # started again by a person: the fixation is a new target
