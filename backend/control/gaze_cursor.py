@@ -7,10 +7,13 @@ supervisor.
 
 The cursor starts *waiting*: it commands nothing until a fixation qualifies, i.e. lasts the
 dwell time, passes the supervisor, and is a new target. A fixation is not a new target when
-it lies within the GP's own uncertainty of the current goal, or of where the arm already is
-(looking at the gripper, or at the object it has just reached): the estimate's wandering
-within its sd is not the participant asking for a move. A refusal is logged once, then
-counted until its reason changes, so the event log stays readable. ``on_sample`` is the hot path (target: p99 <= 1 ms per sample in process),
+it lies within its own uncertainty of the last target, or of where the arm already is
+(looking at the gripper, or at the object it has just reached). That uncertainty is the GP's
+predictive sd plus the scatter of the estimate during the fixation: the estimate wandering
+within it is not the participant asking for a move. A refusal is logged once, then counted
+until its reason changes, so the event log stays readable.
+
+``on_sample`` is the hot path (target: p99 <= 1 ms per sample in process),
 ``tick`` runs at the control rate for the watchdog and arrival bookkeeping.
 
 No threads here: the runtime calls ``on_sample`` from the gaze loop and ``tick`` from
@@ -285,9 +288,9 @@ class GazeCursor:
     # -- helpers ------------------------------------------------------------------------
     def _fixation_sd(self, point: GazePoint, since_s: float) -> Vec3:
         """The fixation's uncertainty: the GP's predictive sd and the scatter of the per-sample
-        estimates during the fixation (at most its last second), added in quadrature. The GP's sd alone says how well
-        the calibration covers the point; the scatter says how much the estimate of this
-        fixation actually wanders (noise, drift, vergence settling), which the GP cannot know."""
+        estimates during the fixation (at most its last second), added in quadrature. The GP's
+        sd says how well the calibration covers the point; the scatter says how much this
+        fixation's estimate actually wanders (noise, drift, vergence settling)."""
         recent = [g for g in self._recent if g.t_s >= since_s]
         if len(recent) < 3:
             return point.sd_cm
