@@ -151,7 +151,9 @@ class GazeCursor:
         sent = self.arm.send(ArmCommand(t, verdict.xyz_cm, None, verdict.max_speed_cm_s))
         self._goal_cm = sent.xyz_cm
         distance_cm = self.arm.state().ee_xyz_cm.distance_to(sent.xyz_cm)
-        self._goal_deadline_s = t + distance_cm / sent.max_speed_cm_s + _ARRIVAL_GRACE_S
+        # An arm that plans its path (backend.control.approach.ApproachArm) says how long it takes.
+        travel_s = getattr(self.arm, "planned_travel_s", None) or distance_cm / sent.max_speed_cm_s
+        self._goal_deadline_s = t + travel_s + _ARRIVAL_GRACE_S
         cmd = IssuedCommand(t, "move", sent.xyz_cm, None)
         self._last_command = cmd
         p = sent.xyz_cm

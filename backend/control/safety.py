@@ -44,11 +44,18 @@ class SafetySupervisor:
         self.max_speed_cm_s = max_speed_cm_s
         self.watchdog_s = watchdog_s
         self._estop = threading.Event()
+        self._stops = 0
         self._last_valid_gaze_s: float | None = None
 
     # -- emergency stop -------------------------------------------------------------
     def emergency_stop(self) -> None:
+        self._stops += 1
         self._estop.set()
+
+    @property
+    def stop_count(self) -> int:
+        """Emergency stops so far: a plan made before a stop is void after it, even once reset."""
+        return self._stops
 
     def reset_emergency_stop(self) -> None:
         self._estop.clear()

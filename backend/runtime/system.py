@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 from backend.calibration.model import load_model
 from backend.config import Settings
+from backend.control.approach import ApproachArm
 from backend.control.gaze_cursor import CursorSnapshot, GazeCursor
 from backend.control.safety import SafetySupervisor
 from backend.devices import ArmDevice, GazeSource, MarkerSource
@@ -226,6 +227,8 @@ class VergenceSystem:
             run.tick(now)
         cursor = self._cursor
         if cursor is not None:
+            if isinstance(cursor.arm, ApproachArm):
+                cursor.arm.tick(now)
             cursor.tick(now)
 
     def step_sim(self, duration_s: float, dt_s: float = 0.01) -> None:
@@ -342,7 +345,8 @@ class VergenceSystem:
             cursor = GazeCursor(
                 model,
                 self.supervisor,
-                self.arm,
+                # Its moves approach from above: a straight line near the table sweeps the objects.
+                ApproachArm(self.arm, self.supervisor),
                 gaze_rate_hz=self.gaze.nominal_rate_hz,
                 fixation_dispersion_px=c.fixation_dispersion_px,
                 fixation_min_duration_s=c.fixation_min_duration_s,
