@@ -19,7 +19,7 @@ from typing import Literal
 import mujoco
 
 from backend.clock import SimClock
-from backend.errors import NotFoundError
+from backend.errors import ConflictError, NotFoundError
 from backend.types import BinocularSample, MarkerSample, Vec3
 from sim.arm_sim import ArmSim
 from sim.participant import SimParticipant
@@ -101,6 +101,36 @@ class SimWorld:
             for obj in self.arm.arm.objects:
                 self._place(obj.name, obj.xyz_cm)
             self._table_set = True
+
+    def reset_scene(self) -> None:
+        """``set_table`` for the console's *Reset scene*, refused (``ConflictError``, nothing moved)
+        where the arm is in the way: an object put back into the gripper or under it would start
+        inside the arm, and the physics would throw it."""
+        with self.lock:
+            model, data = self.arm.model, self.arm.data
+            qpos, qvel = data.qpos.copy(), data.qvel.copy()
+            self.set_table()
+            blocked = self._objects_touching_the_arm()
+            if blocked:
+                data.qpos[:], data.qvel[:] = qpos, qvel
+                mujoco.mj_forward(model, data)
+                names = ", ".join(n.replace("_", " ") for n in blocked)
+                raise ConflictError(
+                    f"the arm is where the {names} goes: open the gripper or move the arm away "
+                    "(live control), stop live control, then reset the scene"
+                )
+
+    def _objects_touching_the_arm(self) -> list[str]:
+        """Objects whose geoms penetrate an arm geom (a body that is neither an object nor the world)."""
+        model, data = self.arm.model, self.arm.data
+        by_body = {b: n for n, b in self.arm.arm.object_body_ids.items()}
+        out: set[str] = set()
+        for c in data.contact[: data.ncon]:
+            b1, b2 = int(model.geom_bodyid[c.geom1]), int(model.geom_bodyid[c.geom2])
+            for obj, other in ((b1, b2), (b2, b1)):
+                if obj in by_body and other != 0 and other not in by_body and c.dist < -1e-4:
+                    out.add(by_body[obj])
+        return sorted(out)
 
     @property
     def table_set(self) -> bool:

@@ -27,6 +27,14 @@ def look(body: SimLookIn, system: SystemDep) -> SimStateOut:
     return _state(system)
 
 
+@router.post("/sim/reset", response_model=SimStateOut)
+def reset_scene(system: SystemDep) -> SimStateOut:
+    """Put every object back in its place on the table, upright and at rest. 409 while live
+    control or a calibration runs, while the arm moves, or where the arm is in an object's place."""
+    system.reset_scene()
+    return _state(system)
+
+
 @router.post("/sim/wink", response_model=SimStateOut)
 def wink(body: SimWinkIn, system: SystemDep) -> SimStateOut:
     system.require_sim().wink(body.eye, body.duration_s)

@@ -457,3 +457,26 @@ class VergenceSystem:
         if self.sim is None:
             raise NotFoundError("the simulated participant exists only with the simulated backend")
         return self.sim
+
+    def reset_scene(self) -> None:
+        """Put every simulated object back in its place, upright and at rest (*Reset scene*).
+
+        Refused (``ConflictError``, nothing moved) while something may move the arm into the
+        objects: live control, a calibration run, an arm still moving, or an arm in an object's place.
+        """
+        world = self.require_sim()
+        with self._lock:
+            if self._cursor is not None:
+                raise ConflictError("live control is running: stop live control first, then reset the scene")
+            run = self._calibration
+            if run is not None and run.active:
+                raise ConflictError(
+                    "a calibration is running (it needs the table clear): wait for it to finish or "
+                    "cancel it, then reset the scene"
+                )
+            if self.arm.state().moving:
+                raise ConflictError(
+                    "the arm is still moving: wait until it stands still, then reset the scene"
+                )
+            world.reset_scene()
+        self.record_event("scene_reset", {"objects": sorted(world.object_positions_cm())})

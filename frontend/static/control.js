@@ -159,6 +159,14 @@ async function refreshSim() {
 
 $("#wink-left").addEventListener("click", () => simAction("/sim/wink", { eye: "left", duration_s: 0.4 }));
 $("#wink-right").addEventListener("click", () => simAction("/sim/wink", { eye: "right", duration_s: 0.4 }));
+$("#sim-reset").addEventListener("click", async () => {
+  try {
+    renderSim(await api("/sim/reset", { method: "POST" }));
+    showNotice(simError, "ok", "Every object is back in its place.", null);
+  } catch (err) {
+    showNotice(simError, "error", "The scene could not be reset.", err.message);
+  }
+});
 
 // ---- start ----
 try {
