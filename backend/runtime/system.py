@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 from backend.calibration.model import load_model
 from backend.config import Settings
+from backend.control.approach import ApproachArm
 from backend.control.gaze_cursor import CursorSnapshot, GazeCursor
 from backend.control.safety import SafetySupervisor
 from backend.devices import ArmDevice, GazeSource, MarkerSource
@@ -226,6 +227,8 @@ class VergenceSystem:
             run.tick(now)
         cursor = self._cursor
         if cursor is not None:
+            if isinstance(cursor.arm, ApproachArm):
+                cursor.arm.tick(now)
             cursor.tick(now)
 
     def step_sim(self, duration_s: float, dt_s: float = 0.01) -> None:
@@ -345,7 +348,8 @@ class VergenceSystem:
             cursor = GazeCursor(
                 model,
                 self.supervisor,
-                self.arm,
+                # Its moves approach from above: a straight line near the table sweeps the objects.
+                ApproachArm(self.arm, self.supervisor),
                 gaze_rate_hz=self.gaze.nominal_rate_hz,
                 fixation_dispersion_px=c.fixation_dispersion_px,
                 fixation_min_duration_s=c.fixation_min_duration_s,
@@ -470,3 +474,26 @@ class VergenceSystem:
         if self.sim is None:
             raise NotFoundError("the simulated participant exists only with the simulated backend")
         return self.sim
+
+    def reset_scene(self) -> None:
+        """Put every simulated object back in its place, upright and at rest (*Reset scene*).
+
+        Refused (``ConflictError``, nothing moved) while something may move the arm into the
+        objects: live control, a calibration run, an arm still moving, or an arm in an object's place.
+        """
+        world = self.require_sim()
+        with self._lock:
+            if self._cursor is not None:
+                raise ConflictError("live control is running: stop live control first, then reset the scene")
+            run = self._calibration
+            if run is not None and run.active:
+                raise ConflictError(
+                    "a calibration is running (it needs the table clear): wait for it to finish or "
+                    "cancel it, then reset the scene"
+                )
+            if self.arm.state().moving:
+                raise ConflictError(
+                    "the arm is still moving: wait until it stands still, then reset the scene"
+                )
+            world.reset_scene()
+        self.record_event("scene_reset", {"objects": sorted(world.object_positions_cm())})
