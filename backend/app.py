@@ -77,10 +77,14 @@ def create_app(settings: Settings | None = None, *, start_threads: bool = True) 
         system = VergenceSystem(settings, store)
         app.state.store = store
         app.state.system = system
-        app.state.reaching = reaching_service = ReachingService(
-            store, settings.reaching, time_scale=settings.sim.time_scale
-        )
         app.state.sessions = session_service = SessionService(store, system, settings.data_dir)
+        # A reaching run is filed in the participant's running session: its streams and boundaries.
+        app.state.reaching = reaching_service = ReachingService(
+            store,
+            settings.reaching,
+            time_scale=settings.sim.time_scale,
+            run_logs=session_service.reaching_run_log,
+        )
         app.state.eye = eye_service = EyeService(time_scale=settings.sim.time_scale)
         app.state.viser_port = None
         app.state.eye_viser_port = None

@@ -20,13 +20,14 @@ by ``ReachingRunner`` (a thread paced to the wall clock) in the console.
 
 from __future__ import annotations
 
+import datetime as dt
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from backend.config import ReachingSettings
 from backend.control.buttons import ButtonLayout
@@ -52,7 +53,7 @@ from backend.study.reaching_task import (
     schedule,
 )
 from backend.study.store import Store
-from backend.types import ArmCommand, DeviceStatus, Vec3
+from backend.types import ArmCommand, ArmState, DeviceStatus, PlaneGazeSample, Vec3
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +81,40 @@ class ReachingState:
     estopped: bool
     last_refusal: str | None
     reaches: tuple[ReachResult, ...]
+
+
+class RunLog(Protocol):
+    """Where a run's streams and boundaries are filed: the participant's running session
+    (``backend.runtime.sessions.SessionService.reaching_run_log``). Called from the run's
+    thread; each call only enqueues."""
+
+    def plane_gaze(self, sample: PlaneGazeSample) -> None: ...
+
+    def arm_state(self, state: ArmState) -> None: ...
+
+    def selection(self, selection: Selection) -> None: ...
+
+    def ended(
+        self,
+        ended_by: str,
+        t_s: float,
+        result: RunResult | None,
+        saved_run_id: int | None,
+        error: str | None = None,
+    ) -> None:
+        """The run is over (``ended_by``: finished, stopped, emergency stop or error), at
+        ``t_s`` on the run's clock."""
+        ...
+
+    @property
+    def started_at(self) -> dt.datetime:
+        """When the run started on the session's clock (naive UTC), for the stored run."""
+        ...
+
+
+# (study id, participant id, subroutine, the session about to run) -> its log, or None
+# when the participant has no running session in that study.
+RunLogFactory = Callable[[int, int, int, "ReachingSession"], RunLog | None]
 
 
 class ReachingSession:
@@ -119,6 +154,8 @@ class ReachingSession:
         self._watchdog_tripped = False
         self._lock = threading.RLock()
         self._started = False
+        # Every stream the run produces goes here too (the session's recording), when set.
+        self.log: RunLog | None = None
 
     # -- driving --------------------------------------------------------------------------------
     def start(self) -> None:
@@ -144,19 +181,27 @@ class ReachingSession:
             t = world.clock.now() + dt_s
             world.advance_to(t)
             self.reacher.step(t)
+            log = self.log
             intents: list[WorkspaceIntent] = []
             for sample in world.tracker.poll():
+                if log is not None:
+                    log.plane_gaze(sample)
                 if sample.valid:
                     self.supervisor.gaze_seen(sample.t_s)
                 if self.subroutine is not Subroutine.WITHOUT_ROBOT:
                     intents += self.mode.on_sample(sample)
+            arm_state = world.arm.state()
+            if log is not None:
+                log.arm_state(arm_state)
             if self.subroutine is not Subroutine.WITHOUT_ROBOT:
-                intents += self.mode.on_arm_state(world.arm.state())
+                intents += self.mode.on_arm_state(arm_state)
             self._watchdog(t)
             for intent in intents:
                 self._execute(intent)
             for selection in self.mode.poll_selections():
                 self.selections.append(selection)
+                if log is not None:
+                    log.selection(selection)
                 if selection.accepted and selection.kind == "button":
                     self.reacher.heard(t, selection.name)
             self.run.update(t, *self.reacher.hand_px(t))
@@ -244,10 +289,14 @@ class ReachingRunner:
         session: ReachingSession,
         time_scale: float = 1.0,
         on_done: Callable[[RunResult], None] | None = None,
+        on_end: Callable[[str], None] | None = None,
     ) -> None:
+        """``on_done``: the result of a run that finished; ``on_end``: how the thread ended
+        (finished, stopped or error), after ``on_done``, whatever happened."""
         self.session = session
         self.time_scale = time_scale
         self._on_done = on_done
+        self._on_end = on_end
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="reaching", daemon=True)
         self.error: str | None = None
@@ -267,6 +316,7 @@ class ReachingRunner:
         s = self.session
         wall0 = time.monotonic()
         sim0 = s.world.clock.now()
+        ended = "stopped"
         try:
             s.start()
             while not self._stop.is_set() and not s.finished:
@@ -274,12 +324,21 @@ class ReachingRunner:
                 while s.world.clock.now() < target and not s.finished and not self._stop.is_set():
                     s.step()
                 time.sleep(CONTROL_DT_S / 2)
-            if s.finished and not self._stop.is_set() and self._on_done is not None:
-                self._on_done(s.run.result())
+            if s.finished and not self._stop.is_set():
+                ended = "finished"
+                if self._on_done is not None:
+                    self._on_done(s.run.result())
         except Exception as exc:  # the arm must not be left moving on a failure
             log.exception("reaching run failed")
             self.error = f"{type(exc).__name__}: {exc}"
+            ended = "error"
             s.emergency_stop()
+        finally:
+            if self._on_end is not None:
+                try:
+                    self._on_end(ended)
+                except Exception:
+                    log.exception("recording the end of the reaching run failed")
 
 
 def _check_apart(layout: ButtonLayout, panel: TargetPanel) -> None:
@@ -301,11 +360,19 @@ class ReachingService:
     simulated rig, results stored per study and participant when a run finishes."""
 
     def __init__(
-        self, store: Store, settings: ReachingSettings | None = None, *, time_scale: float = 1.0
+        self,
+        store: Store,
+        settings: ReachingSettings | None = None,
+        *,
+        time_scale: float = 1.0,
+        run_logs: RunLogFactory | None = None,
     ) -> None:
+        """``run_logs``: where each run's streams and boundaries are filed (the sessions)."""
         self.store = store
         self.settings = settings or ReachingSettings()
         self.time_scale = time_scale
+        self.run_logs = run_logs
+        self._log: RunLog | None = None
         self.panel = default_panel()
         self._lock = threading.Lock()
         self._runner: ReachingRunner | None = None
@@ -414,18 +481,39 @@ class ReachingService:
             self._last_saved = None
             self._ended_by = None
             self._run_number += 1
-            self._runner = ReachingRunner(session, self.time_scale, on_done=self._save)
+            self._log = None
+            if self.run_logs is not None:
+                try:
+                    self._log = session.log = self.run_logs(study_id, participant_id, int(sub), session)
+                except Exception:  # the run goes ahead; the session's log says what is missing
+                    log.exception("could not file the reaching run in the participant's session")
+            self._runner = ReachingRunner(session, self.time_scale, on_done=self._save, on_end=self._ended)
             self._runner.start()
             return session.state()
 
     def _save(self, result: RunResult) -> None:
         assert self._context is not None
         study_id, participant_id, _ = self._context
+        run_log = self._log
+        started_at = run_log.started_at if run_log is not None else None
         try:
-            self._last_saved = self.store.add_reaching_run(study_id, participant_id, result.to_dict()).id
+            self._last_saved = self.store.add_reaching_run(
+                study_id, participant_id, result.to_dict(), started_at=started_at
+            ).id
         except Exception as exc:  # reported in the state; the run itself is over
             log.exception("could not store the reaching run")
             self._saved_error = str(exc)
+
+    def _ended(self, how: str) -> None:
+        """The runner's thread is ending: tell the session's log how (a stop says which)."""
+        runner, run_log = self._runner, self._log
+        if run_log is None or runner is None:
+            return
+        session = runner.session
+        ended_by = self._ended_by if how == "stopped" and self._ended_by else how
+        result = session.run.result() if how == "finished" else None
+        saved = self._last_saved if how == "finished" else None
+        run_log.ended(ended_by, session.world.clock.now(), result, saved, runner.error)
 
     def stop(self) -> None:
         """Abandon the run (nothing is stored); the arm holds."""

@@ -9,9 +9,13 @@ Streams and where they come from:
   (live) or in ``tick`` from ``step_sim`` (simulated time), never by the control loop;
 - ``events``: the gaze cursor's events (moves, gripper toggles by wink, refusals, blinks,
   watchdog stops, arrivals), the system's own (control started/stopped, emergency stop)
-  and whatever ``record_event`` is given (the API). Rows are in arrival order, each at its
-  own time: a cursor event (polled every 10 ms) can follow an API event stamped up to
-  one poll interval later.
+  and whatever ``record_event`` is given (the API, a reaching run's boundaries and gaze-button
+  selections). Rows are in arrival order, each at its own time: a cursor event (polled every
+  10 ms) can follow an API event stamped up to one poll interval later;
+- streams of devices outside the system, opened on first use (``external_stream``): a guided
+  reaching run's ``plane_gaze`` (the remote tracker) and ``panda_state`` (the Panda, a
+  ``robot_state`` stream), rows only while a run is on, stamped by the run's log
+  (``backend.runtime.sessions``).
 
 Every hook only converts a sample to a row and enqueues it; disk I/O happens in the
 recording's writer thread. Times are session times: device ``t_s`` minus the device
@@ -32,7 +36,7 @@ from backend.control.gaze_cursor import ControlEvent, GazeCursor, GazeMapper
 from backend.errors import ConflictError
 from backend.recording.reader import describe_recording
 from backend.recording.streams import binocular_row, event_row, gaze_3d_row, robot_state_row
-from backend.recording.writer import Recording
+from backend.recording.writer import Recording, StreamWriter
 from backend.runtime.loops import FixedRateLoop
 from backend.types import BinocularSample, GazePoint
 
@@ -98,6 +102,7 @@ class SessionRecorder:
             self.recording.close()
             raise
         self.robot_state_hz = robot_state_hz
+        self._external: dict[str, StreamWriter] = {}
         self._lock = threading.Lock()
         self._cursor: GazeCursor | None = None
         self._last_event: ControlEvent | None = None
@@ -222,6 +227,25 @@ class SessionRecorder:
                     self.events, event_row(t, e.kind, {"message": e.detail, "source": "gaze_cursor"})
                 )
         self._last_event = events[-1]
+
+    def external_stream(
+        self, name: str, kind: str, *, rate_hz: float | None, device: str, **params: Any
+    ) -> StreamWriter | None:
+        """The stream ``name`` (a standard ``kind``) of a device outside the system, opened on
+        first use and kept for later runs; None once the recording has stopped."""
+        with self._lock:
+            if self._stopped:
+                return None
+            writer = self._external.get(name)
+            if writer is None:
+                writer = self.recording.open_stream(name, kind=kind, rate_hz=rate_hz, device=device, **params)
+                self._external[name] = writer
+            return writer
+
+    def append(self, writer: StreamWriter, row: tuple[Any, ...]) -> None:
+        """One row (session time first) for a stream from ``external_stream``; enqueue only."""
+        if not self._stopped and row[0] >= 0:
+            self._append(writer, row)
 
     def record_event(
         self, kind: str, detail: Mapping[str, Any] | None = None, t_s: float | None = None

@@ -441,15 +441,22 @@ class VergenceSystem:
         recorder = self._recorder
         return recorder.directory if recorder is not None else None
 
-    def record_event(self, kind: str, detail: Mapping[str, Any]) -> None:
-        """Append an event to the running recording (now, on the session clock); no-op when not recording."""
+    @property
+    def recorder(self) -> SessionRecorder | None:
+        """The running recording (streams of devices outside the system are added to it)."""
+        return self._recorder
+
+    def record_event(self, kind: str, detail: Mapping[str, Any], t_s: float | None = None) -> None:
+        """Append an event to the running recording at device time ``t_s`` (default: now); no-op
+        when not recording."""
         recorder = self._recorder
         if recorder is not None:
-            recorder.record_event(kind, detail)
+            recorder.record_event(kind, detail, t_s)
         outlets = self.lsl_outlets
         if outlets is not None and outlets.available:
             outlets.publish_event(
-                self.clock.now(), f"{kind}: {json.dumps(dict(detail), default=str)}" if detail else kind
+                self.clock.now() if t_s is None else t_s,
+                f"{kind}: {json.dumps(dict(detail), default=str)}" if detail else kind,
             )
 
     # -- simulated participant ------------------------------------------------------------

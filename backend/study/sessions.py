@@ -404,10 +404,13 @@ class SessionStore:
             return Page([_event(r) for r in rows], int(total), offset, limit)
 
 
-def add_reaching_run_to_session(s: Session, reaching_row: Any, result: dict[str, Any]) -> None:
+def add_reaching_run_to_session(
+    s: Session, reaching_row: Any, result: dict[str, Any], started_at: dt.datetime | None = None
+) -> None:
     """File a stored guided-reaching result as a run, with one trial per reach, in the
     participant's running session of that study (if one is running), in the caller's
-    transaction so that both are stored or neither is."""
+    transaction so that both are stored or neither is. The run lasts the result's ``total_s``
+    from ``started_at`` (default: that long before the result was stored)."""
     session = s.scalars(
         select(SessionRow).where(
             SessionRow.participant_id == reaching_row.participant_id,
@@ -418,13 +421,15 @@ def add_reaching_run_to_session(s: Session, reaching_row: Any, result: dict[str,
     if session is None:
         return
     summary = {k: result.get(k) for k in ("subroutine", "title", "total_s", "success_rate", "mean_reach_s")}
+    duration = dt.timedelta(seconds=float(result.get("total_s") or 0.0))
+    start = started_at if started_at is not None else reaching_row.created_at - duration
     run = RunRow(
         session_id=session.id,
         name=f"subroutine {reaching_row.subroutine}",
         kind="reaching",
         condition=str(result.get("title", ""))[:64],
-        started_at=reaching_row.created_at,
-        ended_at=reaching_row.created_at,
+        started_at=start,
+        ended_at=start + duration,
         summary_json=json.dumps(summary, allow_nan=False),
         reaching_run_id=reaching_row.id,
     )

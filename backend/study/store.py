@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as dt
 import io
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -424,9 +425,18 @@ class Store:
 
     # -- reaching runs --------------------------------------------------------------------
     def add_reaching_run(
-        self, study_id: int, participant_id: int, result: dict[str, Any]
+        self,
+        study_id: int,
+        participant_id: int,
+        result: dict[str, Any],
+        *,
+        started_at: dt.datetime | None = None,
     ) -> ReachingRunRecord:
-        """Store a finished guided-reaching subroutine (``RunResult.to_dict()``)."""
+        """Store a finished guided-reaching subroutine (``RunResult.to_dict()``).
+
+        ``started_at``: when it started (naive UTC) on the clock of the session it is filed in
+        (``SessionService``); default: ``total_s`` before now. The session's run lasts ``total_s``.
+        """
         try:
             subroutine = int(result["subroutine"])
             total_s = float(result["total_s"])
@@ -437,6 +447,8 @@ class Store:
             ) from None
         if subroutine not in (1, 2, 3):
             raise InputDataError(f"subroutine must be 1, 2 or 3, got {subroutine}")
+        if not (math.isfinite(total_s) and total_s >= 0):
+            raise InputDataError(f"a reaching result's total_s must be seconds (>= 0), got {total_s}")
         text = json.dumps(result, allow_nan=False)
         with self._session.begin() as s:
             self._study_row(s, study_id)
@@ -453,7 +465,7 @@ class Store:
             )
             s.add(row)
             s.flush()
-            add_reaching_run_to_session(s, row, result)
+            add_reaching_run_to_session(s, row, result, started_at)
             return _reaching(row)
 
     def list_reaching_runs(self, study_id: int, participant_id: int | None = None) -> list[ReachingRunRecord]:

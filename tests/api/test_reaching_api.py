@@ -3,6 +3,9 @@ Panda rig (fast simulated time), results stored and listed, bad input refused.""
 
 from __future__ import annotations
 
+import csv
+import io
+import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -205,3 +208,102 @@ def test_the_target_panel_is_configurable_per_study(client: TestClient) -> None:
     assert client.put(url, json={"targets": "x"}).status_code == 422
     ws = client.get(f"/api/v1/reaching/workspace?study_id={study['id']}").json()
     assert [t["name"] for t in ws["targets"]] == ["A", "B", "C"]
+
+
+def _table(data: bytes, delimiter: str) -> list[dict[str, str]]:
+    return list(csv.DictReader(io.StringIO(data.decode()), delimiter=delimiter))
+
+
+@pytest.mark.slow
+def test_a_run_in_a_recorded_session_is_exported_with_its_duration_streams_and_boundaries(
+    client: TestClient,
+) -> None:
+    """Issue 13: runs.tsv gave a 98 s run a duration of 0.0 and no plane gaze or Panda state
+    was recorded. Now the run's streams are in the session's recording on the session clock,
+    from its start to its end, with both boundaries in the events."""
+    from backend.export import layout
+    from tests.export.conftest import unzip
+
+    system = client.app.state.system  # type: ignore[attr-defined]
+    pid = client.post("/api/v1/participants", json={"code": "P13"}).json()["id"]
+    session = client.post("/api/v1/sessions", json={"participant_id": pid}).json()
+    sid = session["id"]
+    system.step_sim(1.5)  # the run starts 1.5 s into the session (on the session clock)
+    assert (
+        client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).status_code == 201
+    )
+    deadline = time.monotonic() + 120
+    while client.get("/api/v1/reaching/state").json()["running"]:
+        assert time.monotonic() < deadline, "the run did not finish"
+        time.sleep(0.2)
+    stored = client.get(f"/api/v1/reaching/results?participant_id={pid}").json()
+    assert len(stored) == 1
+    total_s = stored[0]["total_s"]
+    assert total_s > 5.0
+    assert client.post(f"/api/v1/sessions/{sid}/end").status_code == 200
+
+    files = unzip([client.get(f"/api/v1/sessions/{sid}/export", params={"formats": "csv"}).content])
+
+    def table(suffix: str) -> list[dict[str, str]]:
+        return _table(files[layout.session_file("P13", sid, suffix, "tsv")], "\t")
+
+    runs = table("runs")
+    assert len(runs) == 1 and runs[0]["kind"] == "reaching"
+    assert runs[0]["reaching_run_id"] == str(stored[0]["id"])
+    onset, duration = float(runs[0]["onset"]), float(runs[0]["duration"])
+    assert duration == pytest.approx(total_s, abs=1e-3)
+    assert onset == pytest.approx(1.5, abs=0.01)
+    end = onset + duration
+
+    # Both boundaries in the session's event log, at the run's start and end, with how it ended.
+    events = {e["trial_type"]: e for e in table("events")}
+    assert float(events["reaching_run_started"]["onset"]) == pytest.approx(onset, abs=0.01)
+    ended = events["reaching_run_ended"]
+    assert float(ended["onset"]) == pytest.approx(end, abs=0.05)
+    detail = json.loads(ended["detail"])
+    assert detail["ended_by"] == "finished" and detail["reaching_run_id"] == stored[0]["id"]
+
+    # The run's streams, each spanning the run.
+    gaze = _table(files[layout.stream_file("P13", sid, "plane_gaze", "csv", "plane_gaze")], ",")
+    panda = _table(files[layout.stream_file("P13", sid, "panda_state", "csv", "robot_state")], ",")
+    for rows, rate_hz in ((gaze, 55.0), (panda, 100.0)):
+        t = [float(r["t_s"]) for r in rows]
+        assert t == sorted(t)
+        assert t[0] == pytest.approx(onset, abs=0.1) and t[-1] == pytest.approx(end, abs=0.1)
+        assert len(rows) == pytest.approx(rate_hz * duration, rel=0.1)
+    assert len([c for c in panda[0] if c.startswith("joint_")]) == 7
+    assert {"x_px", "y_px", "valid"} <= set(gaze[0])
+    # The recording's events stream has the boundaries and the gaze-button selections.
+    recorded = _table(files[layout.stream_file("P13", sid, "events", "csv", "events")], ",")
+    kinds = [r["kind"] for r in recorded]
+    assert "reaching_run_started" in kinds and "reaching_run_ended" in kinds
+    assert "reaching_selection" in kinds
+    started = next(r for r in recorded if r["kind"] == "reaching_run_started")
+    assert float(started["t_s"]) == pytest.approx(onset, abs=0.01)
+
+
+def test_a_stopped_or_emergency_stopped_run_logs_how_it_ended(long_run_client: TestClient) -> None:
+    client = long_run_client
+    pid = client.post("/api/v1/participants", json={"code": "P14"}).json()["id"]
+    sid = client.post("/api/v1/sessions", json={"participant_id": pid}).json()["id"]
+    for stop in ("/api/v1/reaching/estop", "/api/v1/reaching/stop"):
+        assert (
+            client.post("/api/v1/reaching/runs", json={"participant_id": pid, "subroutine": 2}).status_code
+            == 201
+        )
+        time.sleep(0.5)
+        client.post(stop)
+        deadline = time.monotonic() + 30
+        while client.get("/api/v1/reaching/state").json()["running"]:
+            assert time.monotonic() < deadline, "the run did not stop"
+            time.sleep(0.1)
+        client.post("/api/v1/reaching/estop/reset")
+    events = client.get(f"/api/v1/sessions/{sid}/events").json()["items"]
+    ends = [e["detail"] for e in events if e["kind"] == "reaching_run_ended"]
+    assert [e["ended_by"] for e in ends] == ["emergency stop", "stopped"]
+    assert all(e["duration_s"] > 0 and "reaching_run_id" not in e for e in ends)
+    assert [e["kind"] for e in events].count("reaching_run_started") == 2
+    # Abandoned runs are no results, but what they recorded is in the session's streams.
+    streams = client.get(f"/api/v1/sessions/{sid}/recording").json()["streams"]
+    assert streams["plane_gaze"]["rows"] > 0 and streams["panda_state"]["rows"] > 0
+    assert client.get(f"/api/v1/sessions/{sid}/runs").json() == []
