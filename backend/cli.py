@@ -7,8 +7,12 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from backend.errors import VergenceError
+
+if TYPE_CHECKING:
+    from backend.config import Settings
 
 
 def version_text() -> str:
@@ -33,16 +37,17 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
-def _serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from backend.app import create_app
+def serve_settings(args: argparse.Namespace) -> Settings:
+    """The settings ``vergence serve`` runs with: the environment and the file, then its flags
+    (a flag left out keeps what they say)."""
     from backend.config import load_settings
 
     settings = load_settings()
     settings.data_dir = Path(args.data_dir) if args.data_dir else settings.data_dir
-    settings.server.host = args.host
-    settings.server.port = args.port
+    for name in ("host", "port", "viser_port", "eye_viser_port"):
+        value = getattr(args, name)
+        if value is not None:
+            setattr(settings.server, name, value)
     if args.time_scale is not None:
         settings.sim.time_scale = args.time_scale
     if args.no_viser:
@@ -51,13 +56,31 @@ def _serve(args: argparse.Namespace) -> int:
         settings.backend = "hardware"
     if args.lsl:
         settings.lsl.publish = True
+    return settings
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from backend.app import create_app
+
+    settings = serve_settings(args)
+    host, port = settings.server.host, settings.server.port
     app = create_app(settings)
-    print(
-        f"Vergence console: http://{args.host}:{args.port}/  (API docs: http://{args.host}:{args.port}/api/v1/docs)"
-    )
+    print(f"Vergence console: http://{host}:{port}/  (API docs: http://{host}:{port}/api/v1/docs)")
     print(f"Data directory: {settings.data_dir.resolve()}  backend: {settings.backend}")
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    uvicorn.run(app, host=host, port=port, log_level="info")
     return 0
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number: give a whole number 0-65535") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a port number: give a whole number 0-65535")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,8 +95,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     serve = sub.add_parser("serve", help="run the console (simulated devices and SQLite by default)")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8000)
+    # No defaults here: a flag left out keeps the environment's or the file's value (see Settings).
+    serve.add_argument("--host", default=None, help="address the console listens on (setting server.host, default 127.0.0.1)")
+    serve.add_argument(
+        "--port", type=_port, default=None, help="port of the console and its REST API (setting server.port, default 8000)"
+    )
+    serve.add_argument(
+        "--viser-port",
+        type=_port,
+        default=None,
+        metavar="PORT",
+        help="port of the 3-D view of the arm, embedded in the console pages (setting server.viser_port, default 8080)",
+    )
+    serve.add_argument(
+        "--eye-viser-port",
+        type=_port,
+        default=None,
+        metavar="PORT",
+        help="port of the bionic eye's 3-D view (setting server.eye_viser_port, default 8081)",
+    )
     serve.add_argument(
         "--data-dir", default=None, help="where the database and recordings live (default ./data)"
     )

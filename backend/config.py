@@ -102,13 +102,21 @@ class ControlSettings(_Section):
 
 
 class ServerSettings(_Section):
-    host: str = Field("127.0.0.1", description="Address the console listens on.")
-    port: int = Field(8000, ge=0, le=65535, description="Port of the console and its REST API.")
-    viser_port: int = Field(8080, ge=0, le=65535, description="Port of the 3-D view (Viser), embedded in the console pages.")
-    eye_viser_port: int = Field(
-        8081, ge=0, le=65535, description="Port of the bionic eye's 3-D view (its own Viser server: a course of metres)."
+    host: str = Field("127.0.0.1", description="Address the console and its 3-D views listen on; also `vergence serve --host`.")
+    port: int = Field(8000, ge=0, le=65535, description="Port of the console and its REST API; also `vergence serve --port`.")
+    viser_port: int = Field(
+        8080,
+        ge=0,
+        le=65535,
+        description="Port of the arm's 3-D view (Viser), embedded in the console pages; also `vergence serve --viser-port`. Move it when another program holds 8080.",
     )
-    enable_viser: bool = Field(True, description="Start the 3-D views.")
+    eye_viser_port: int = Field(
+        8081,
+        ge=0,
+        le=65535,
+        description="Port of the bionic eye's 3-D view (its own Viser server: a course of metres); also `vergence serve --eye-viser-port`.",
+    )
+    enable_viser: bool = Field(True, description="Start the 3-D views; `vergence serve --no-viser` turns them off.")
 
 
 class ReachingSettings(_Section):

@@ -131,3 +131,49 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
     assert re.match(r"vergence \d+\.\d+", out), out
     assert f"database schema revision {schema_head()}" in out
     assert re.fullmatch(r"\d{4}", schema_head())
+
+
+@pytest.mark.slow  # starts the console and both 3-D views
+def test_serve_options_for_the_3d_views(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The 3-D views' ports are `vergence serve` options, and they reach the views it starts."""
+    import socket
+
+    from fastapi.testclient import TestClient
+
+    from backend.app import create_app
+    from backend.cli import build_parser, serve_settings
+
+    with pytest.raises(SystemExit) as exc:
+        main(["serve", "--help"])
+    assert exc.value.code == 0
+    usage = capsys.readouterr().out
+    assert "--viser-port" in usage and "--eye-viser-port" in usage, usage
+
+    # A flag left out keeps the environment's value; one given wins over it.
+    monkeypatch.setenv("VERGENCE_SERVER__PORT", "9005")
+    monkeypatch.setenv("VERGENCE_SERVER__EYE_VISER_PORT", "9007")
+    s = serve_settings(build_parser().parse_args(["serve"]))
+    assert (s.server.port, s.server.viser_port, s.server.eye_viser_port) == (9005, 8080, 9007)
+
+    ports = []
+    for _ in range(2):
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            ports.append(sock.getsockname()[1])
+    args = build_parser().parse_args(
+        ["serve", "--data-dir", str(tmp_path / "data"), "--viser-port", str(ports[0]), "--eye-viser-port", str(ports[1])]
+    )
+    s = serve_settings(args)
+    assert (s.server.viser_port, s.server.eye_viser_port) == tuple(ports)
+    s.sim.arm_model = "builtin"
+    with TestClient(create_app(s, start_threads=False)) as client:
+        assert (client.app.state.viser_port, client.app.state.eye_viser_port) == tuple(ports)  # type: ignore[attr-defined]
+        for port in ports:  # the views themselves answer there
+            with socket.create_connection(("127.0.0.1", port), timeout=10):
+                pass
+
+    with pytest.raises(SystemExit):
+        main(["serve", "--viser-port", "99999"])
+    assert "give a whole number 0-65535" in capsys.readouterr().err
