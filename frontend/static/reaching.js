@@ -664,24 +664,30 @@ function participantCode(id) {
   return participants.find((p) => p.id === id)?.code ?? `#${id}`;
 }
 
+// While a run goes on, the banner follows the run (the lit target, which reach of how many) as
+// well as the robot's mode: the mode alone is "idle" whenever the arm is not moving, which is
+// most of a run (waiting for a fixation, pressing the button, the next target lighting).
 function bannerFor(s) {
   if (!s) return ["state-idle", "Live state unavailable."];
   if (s.estopped) return ["state-estop", "EMERGENCY STOP active — the arm is stopped and the run was abandoned (nothing is saved). Press “Reset emergency stop” when it is safe, then start the run again."];
   if (s.running) {
-    if (s.subroutine === 1) return ["state-mode-idle", "Subroutine 1 — the participant reaches with their own hand; the robot stays at rest."];
+    const total = s.total || 0;
+    const reach = total ? `reach ${Math.min(s.done + 1, total)} of ${total}` : "";
+    const where = s.lit ? `target ${s.lit}, ${reach}` : total ? `${s.done} of ${total} reached, the next target lights in a moment` : "starting";
+    if (s.subroutine === 1) return ["state-mode-idle", `Subroutine 1 (${where}) — the participant reaches with their own hand; the robot stays at rest.`];
     const stopName = (runLayout || layout)?.buttons.find((b) => b.action === "stop")?.name || "S";
     const learnName = (runLayout || layout)?.buttons.find((b) => b.action === "learn")?.name || "L";
     switch (s.mode) {
       case "reaching":
-        return ["state-mode-reaching", "Reaching — the robot carries the hand to the target the participant looks at."];
+        return ["state-mode-reaching", `Reaching (${where}) — the robot carries the hand to where the participant looks.`];
       case "learning":
-        return ["state-mode-learning", `Learning — ${s.learned} target${s.learned === 1 ? "" : "s"} recorded. The participant looks at ${learnName} again to finish.`];
+        return ["state-mode-learning", `Learning (${where}) — ${s.learned} target${s.learned === 1 ? "" : "s"} recorded. The participant looks at ${learnName} again to finish.`];
       case "replaying":
-        return ["state-mode-replaying", `Replaying — the robot repeats the learned sequence of ${s.learned}. Looking at ${stopName} ends it.`];
+        return ["state-mode-replaying", `Replaying the learned sequence of ${s.learned} (${where}) — looking at ${stopName} ends it.`];
       case "resting":
-        return ["state-mode-resting", "Resting — the arm goes to its resting position."];
+        return ["state-mode-resting", `Resting (${where}) — the arm goes to its resting position.`];
       default:
-        return ["state-mode-idle", "Idle — waiting for the participant to look at the lit target."];
+        return ["state-mode-idle", s.lit ? `Target ${s.lit} is lit (${reach}) — waiting for the participant to look at it.` : `Run in progress (${where}).`];
     }
   }
   if (s.error) return ["state-fault", `The run stopped on a fault: ${s.error}. The arm was stopped; check the server log, then start a new run.`];

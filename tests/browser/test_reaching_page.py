@@ -157,3 +157,58 @@ def test_layout_editor_run_results_and_emergency_stop(console: str, page: Any, t
     assert page.get_by_role("button", name="Start run").is_enabled()
     assert outside == [], f"the page tried to reach the internet: {outside}"
     assert page.js_errors == [], page.js_errors
+
+
+@pytest.fixture(scope="module")
+def paced_console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A run at twice real time: slow enough that the page's polls see it between reaches."""
+    from backend.app import create_app
+    from backend.config import Settings
+
+    settings = Settings(
+        data_dir=tmp_path_factory.mktemp("vergence-reaching-paced"),
+        sim={"arm_model": "builtin", "time_scale": 2.0},
+        reaching={"cycles": 1, "blocks": 1, "random_between": 1},
+        server={"host": "127.0.0.1", "enable_viser": False},
+    )
+    with ServedApp(create_app(settings, start_threads=False)) as served:
+        yield served.url
+
+
+def test_the_banner_follows_the_run(paced_console: str, page: Any) -> None:
+    """Issue 13: the banner said "Idle — waiting…" for a whole run while the progress counted
+    the reaches. Every banner shown while the run goes on names the lit target and the reach
+    that the progress beside it shows (the arm's mode alone is idle between reaches)."""
+    api_request(paced_console, "/participants", {"code": "R02"})
+    page.goto(paced_console + "/reaching", wait_until="domcontentloaded")
+    page.get_by_label("Participant", exact=True).select_option(label="R02")
+    page.locator("#sub-2").check()
+    # Every banner the page renders, with the progress rendered with it (same state).
+    page.evaluate(
+        """() => {
+          window.banners = [];
+          const b = document.querySelector('#state-banner');
+          new MutationObserver(() => window.banners.push({
+            text: b.textContent, mode: b.dataset.mode,
+            done: document.querySelector('#done').textContent,
+            lit: document.querySelector('#lit').textContent,
+          })).observe(b, { attributes: true, childList: true, characterData: true, subtree: true });
+        }"""
+    )
+    page.get_by_role("button", name="Start run").click()
+    page.locator("#results-table tbody tr[data-run-id]").wait_for(timeout=120_000)
+    page.wait_for_function("() => document.querySelector('#state-banner').textContent.includes('finished and saved')")
+    seen = page.evaluate("() => window.banners")
+    during = [r for r in seen if r["mode"]]  # data-mode is set only while a run goes on
+    assert during, f"no banner was shown during the run: {seen}"
+    waiting = 0
+    for r in during:
+        done, total = (int(x) for x in r["done"].split(" of "))
+        assert "Idle" not in r["text"], r
+        if r["lit"] != "–":
+            assert f"arget {r['lit']}" in r["text"] and f"reach {done + 1} of {total}" in r["text"], r
+            waiting += r["text"].startswith(f"Target {r['lit']} is lit")
+        else:
+            assert f"{done} of {total} reached" in r["text"], r
+    assert waiting, f"the wait for a fixation on the lit target was never shown: {during}"
+    assert page.js_errors == [], page.js_errors
