@@ -12,7 +12,8 @@ router = APIRouter(tags=["calibration"])
 
 
 @router.post("/calibration/session", response_model=ProgressOut)
-def start_session(body: CalibrationStartIn, system: SystemDep) -> ProgressOut:
+def start_session(body: CalibrationStartIn, system: SystemDep, store: StoreDep) -> ProgressOut:
+    store.active_participant(body.participant_id)  # an archived participant gets nothing new
     return ProgressOut.of(system.start_calibration(body.participant_id, body.method))
 
 

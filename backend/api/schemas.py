@@ -5,12 +5,13 @@ from __future__ import annotations
 import datetime as dt
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
+from pydantic_core import PydanticCustomError
 
 from backend.control.gaze_cursor import ControlEvent, IssuedCommand
 from backend.runtime.calibration_run import CalibrationProgress
 from backend.runtime.system import ControlState
-from backend.study.store import CalibrationRecord, Participant
+from backend.study.store import MAX_CODE_LEN, CalibrationRecord, Participant, code_length_problem
 from backend.types import DeviceStatus, GazePoint
 
 Vec = tuple[float, float, float]
@@ -29,8 +30,20 @@ class DeviceOut(BaseModel):
 
 
 class ParticipantIn(BaseModel):
-    code: str = Field(min_length=1, max_length=32, description="pseudonymous code, e.g. P07; never a name")
+    code: str = Field(
+        description=f"pseudonymous code, e.g. P07; never a name (1-{MAX_CODE_LEN} characters)",
+        json_schema_extra={"minLength": 1, "maxLength": MAX_CODE_LEN},
+    )
     notes: str = Field("", max_length=2000)
+
+    @field_validator("code")
+    @classmethod
+    def _code_fits(cls, code: str) -> str:
+        # The limit in a sentence (pydantic's own message would not say what to do).
+        problem = code_length_problem(code.strip())
+        if problem:
+            raise PydanticCustomError("participant_code", problem)
+        return code
 
 
 class ParticipantOut(BaseModel):
@@ -39,10 +52,22 @@ class ParticipantOut(BaseModel):
     notes: str
     created_at: dt.datetime
     accepted_calibration_id: int | None
+    archived: bool = False
+    archived_at: dt.datetime | None = None
+    archived_by: str | None = Field(None, description="the account that archived them")
 
     @classmethod
     def of(cls, p: Participant) -> ParticipantOut:
-        return cls(id=p.id, code=p.code, notes=p.notes, created_at=p.created_at, accepted_calibration_id=p.accepted_calibration_id)
+        return cls(
+            id=p.id,
+            code=p.code,
+            notes=p.notes,
+            created_at=p.created_at,
+            accepted_calibration_id=p.accepted_calibration_id,
+            archived=p.archived,
+            archived_at=p.archived_at,
+            archived_by=p.archived_by,
+        )
 
 
 class CalibrationSummaryOut(BaseModel):

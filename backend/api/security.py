@@ -74,6 +74,7 @@ ACCESS: dict[tuple[str, str], Access] = {
     ("POST", f"{API}/users"): Access.ADMIN,
     ("PATCH", f"{API}/users/{{user_id}}"): Access.ADMIN,
     ("GET", f"{API}/exports/log"): Access.ADMIN,
+    ("GET", f"{API}/audit"): Access.ADMIN,
 }
 
 

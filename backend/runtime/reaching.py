@@ -376,7 +376,7 @@ class ReachingService:
     # -- runs ---------------------------------------------------------------------------------
     def start(self, study_id: int, participant_id: int, subroutine: int) -> ReachingState:
         self.store.get_study(study_id)
-        self.store.get_participant(participant_id)
+        self.store.active_participant(participant_id)
         try:
             sub = Subroutine(subroutine)
         except ValueError:

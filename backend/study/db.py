@@ -47,6 +47,7 @@ TABLE_MODULES: tuple[str, ...] = (
     "backend.study.sessions",
     "backend.auth.accounts",
     "backend.study.cameras",
+    "backend.study.audit",
 )
 
 # Constraint names are part of the schema a migration refers to: fixed by convention, the same

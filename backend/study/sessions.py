@@ -200,14 +200,17 @@ class SessionStore:
         record: bool = True,
     ) -> SessionRecord:
         """Open a session; a participant has at most one running session at a time."""
-        from backend.study.store import _CalibrationRow, _ParticipantRow, _StudyRow
+        from backend.study.store import _CalibrationRow, _ParticipantRow, _StudyRow, archived_refusal
 
         devices_text = _json(list(devices), "devices")
         with self._session.begin() as s:
             if s.get(_StudyRow, study_id) is None:
                 raise NotFoundError(f"study {study_id} does not exist")
-            if s.get(_ParticipantRow, participant_id) is None:
+            participant = s.get(_ParticipantRow, participant_id)
+            if participant is None:
                 raise NotFoundError(f"participant {participant_id} does not exist")
+            if participant.archived_at is not None:
+                raise archived_refusal(participant.code)
             running = s.scalars(
                 select(SessionRow).where(
                     SessionRow.participant_id == participant_id, SessionRow.status == "running"

@@ -21,6 +21,7 @@ from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from backend.auth.accounts import AccountStore
 from backend.errors import ConflictError, InputDataError, NotFoundError
+from backend.study.audit import AuditRow, AuditStore, add_audit
 from backend.study.cameras import CameraCalibrationStore
 from backend.study.db import Base as _Base
 from backend.study.db import connect, create_schema, utcnow
@@ -29,7 +30,8 @@ from backend.study.sessions import SessionStore, add_reaching_run_to_session, se
 from backend.study.tlx import TlxResponse
 
 CalibrationStatus = Literal["pending", "accepted", "rejected", "superseded"]
-_CODE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")
+MAX_CODE_LEN = 32
+_CODE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
 class _ParticipantRow(_Base):
@@ -38,6 +40,9 @@ class _ParticipantRow(_Base):
     code: Mapped[str] = mapped_column(String(32), unique=True)
     notes: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[dt.datetime]
+    # Archived: kept with all their data (and exports), but off the pickers and refused as the
+    # subject of anything new. Who archived them is in the audit trail.
+    archived_at: Mapped[dt.datetime | None] = mapped_column(default=None)
 
 
 class _CalibrationRow(_Base):
@@ -185,6 +190,12 @@ class Participant:
     notes: str
     created_at: dt.datetime
     accepted_calibration_id: int | None
+    archived_at: dt.datetime | None = None
+    archived_by: str | None = None  # the account that archived them (from the audit trail)
+
+    @property
+    def archived(self) -> bool:
+        return self.archived_at is not None
 
 
 @dataclass(frozen=True)
@@ -209,6 +220,7 @@ class Store:
         self.sessions = SessionStore(self._session)
         self.accounts = AccountStore(self._session)
         self.cameras = CameraCalibrationStore(self._session)
+        self.audit = AuditStore(self._session)
 
     def close(self) -> None:
         self.engine.dispose()
@@ -216,10 +228,13 @@ class Store:
     # -- participants -------------------------------------------------------------------
     def create_participant(self, code: str, notes: str = "") -> Participant:
         code = code.strip()
+        problem = code_length_problem(code)
+        if problem:
+            raise InputDataError(problem)
         if not _CODE_RE.match(code):
             raise InputDataError(
-                "participant code must be 1-32 letters, digits, '.', '_' or '-', starting with a letter or "
-                "digit (a pseudonym such as P07, never a name)"
+                f"participant code must be 1-{MAX_CODE_LEN} letters, digits, '.', '_' or '-', starting with a "
+                "letter or digit (a pseudonym such as P07, never a name)"
             )
         with self._session.begin() as s:
             if s.scalar(select(_ParticipantRow.id).where(_ParticipantRow.code == code)) is not None:
@@ -229,14 +244,25 @@ class Store:
             s.flush()
             return self._participant(s, row)
 
-    def list_participants(self, offset: int = 0, limit: int | None = None) -> list[Participant]:
+    def list_participants(
+        self, offset: int = 0, limit: int | None = None, *, archived: bool | None = False
+    ) -> list[Participant]:
+        """Participants in the order they were made: by default those not archived;
+        ``archived=True`` only the archived, ``None`` all."""
         with self._session() as s:
-            q = select(_ParticipantRow).order_by(_ParticipantRow.id).offset(offset).limit(limit)
+            q = (
+                select(_ParticipantRow)
+                .where(*_archived_filter(archived))
+                .order_by(_ParticipantRow.id)
+                .offset(offset)
+                .limit(limit)
+            )
             return [self._participant(s, r) for r in s.scalars(q).all()]
 
-    def count_participants(self) -> int:
+    def count_participants(self, *, archived: bool | None = False) -> int:
         with self._session() as s:
-            return int(s.scalar(select(func.count()).select_from(_ParticipantRow)) or 0)
+            q = select(func.count()).select_from(_ParticipantRow).where(*_archived_filter(archived))
+            return int(s.scalar(q) or 0)
 
     def get_participant(self, participant_id: int) -> Participant:
         with self._session() as s:
@@ -247,6 +273,50 @@ class Store:
                 )
             return self._participant(s, row)
 
+    def active_participant(self, participant_id: int) -> Participant:
+        """The participant, when they may be the subject of something new (a calibration, live
+        control, a session, a reaching run); an archived one is refused, saying how to go on."""
+        p = self.get_participant(participant_id)
+        if p.archived:
+            raise archived_refusal(p.code)
+        return p
+
+    def set_participant_archived(self, participant_id: int, archived: bool, *, by: int | None) -> Participant:
+        """Archive a participant (or bring them back): nothing of theirs is deleted; the change
+        and who made it (account ``by``) go into the audit trail in the same transaction."""
+        from backend.study.sessions import SessionRow
+
+        with self._session.begin() as s:
+            row = s.get(_ParticipantRow, participant_id)
+            if row is None:
+                raise NotFoundError(f"participant {participant_id} does not exist")
+            if archived and row.archived_at is not None:
+                raise ConflictError(f"participant {row.code} is already archived")
+            if not archived and row.archived_at is None:
+                raise ConflictError(f"participant {row.code} is not archived")
+            if archived:
+                running = s.scalar(
+                    select(SessionRow.id).where(
+                        SessionRow.participant_id == participant_id, SessionRow.status == "running"
+                    )
+                )
+                if running is not None:
+                    raise ConflictError(
+                        f"participant {row.code} has session {running} running: end it on the Sessions page, "
+                        "then archive them"
+                    )
+            row.archived_at = _now() if archived else None
+            add_audit(
+                s,
+                by,
+                "participant.archive" if archived else "participant.unarchive",
+                "participant",
+                row.id,
+                row.code,
+            )
+            s.flush()
+            return self._participant(s, row)
+
     @staticmethod
     def _participant(s: Session, row: _ParticipantRow) -> Participant:
         accepted = s.scalar(
@@ -254,7 +324,22 @@ class Store:
                 _CalibrationRow.participant_id == row.id, _CalibrationRow.status == "accepted"
             )
         )
-        return Participant(row.id, row.code, row.notes, row.created_at, accepted)
+        by = None
+        if row.archived_at is not None:
+            from backend.auth.accounts import UserRow
+
+            by = s.scalar(
+                select(UserRow.username)
+                .join(AuditRow, AuditRow.user_id == UserRow.id)
+                .where(
+                    AuditRow.object_type == "participant",
+                    AuditRow.object_id == row.id,
+                    AuditRow.action == "participant.archive",
+                )
+                .order_by(AuditRow.id.desc())
+                .limit(1)
+            )
+        return Participant(row.id, row.code, row.notes, row.created_at, accepted, row.archived_at, by)
 
     # -- calibrations -------------------------------------------------------------------
     def add_calibration(
@@ -670,4 +755,30 @@ def _emg(row: _EmgImportRow) -> EmgImportRecord:
         str(summary["mvc_source"]),
         [(str(n), float(a), float(b)) for n, a, b in summary.get("windows", [])],
         row.session_id,
+    )
+
+
+def code_length_problem(code: str) -> str | None:
+    """What is wrong with a participant code's length, if anything: one that does not fit is
+    refused with the limit, never cut short."""
+    if not code:
+        return "enter a participant code, for example P07"
+    if len(code) > MAX_CODE_LEN:
+        return (
+            f"a participant code has at most {MAX_CODE_LEN} characters (this one has {len(code)}): "
+            "use a short pseudonym such as P07"
+        )
+    return None
+
+
+def _archived_filter(archived: bool | None) -> list[Any]:
+    if archived is None:
+        return []
+    return [_ParticipantRow.archived_at.is_not(None) if archived else _ParticipantRow.archived_at.is_(None)]
+
+
+def archived_refusal(code: str) -> ConflictError:
+    return ConflictError(
+        f"participant {code} is archived: un-archive them on the Participants page "
+        "(Show archived participants) to record anything new, or choose another participant"
     )

@@ -3,7 +3,7 @@
 // streams, the NASA-TLX questionnaires and EMG imports filed with it, its export, and a
 // one-time questionnaire link for the participant. Clinicians and admins start and end
 // sessions; analysts read and export (the server refuses their changes anyway).
-import { API, api, copyField, el, fillParticipantSelect, fmt, fmtDate, loadParticipants, showNotice, $ } from "./api.js";
+import { API, api, copyField, el, fillParticipantSelect, fmt, fmtDate, showNotice, $ } from "./api.js";
 
 const PAGE = 20; // sessions per "Show more"
 const EVENTS_PAGE = 500; // the API's largest page
@@ -147,7 +147,8 @@ async function init() {
   canWrite = WRITE_ROLES.has(me?.role);
   applyRole();
   try {
-    [studies, participants] = await Promise.all([api("/studies"), loadParticipants()]);
+    // Archived participants too: their sessions stay listed (and exportable), but none is started for them.
+    [studies, participants] = await Promise.all([api("/studies"), api("/participants?archived=include")]);
   } catch (err) {
     showNotice(studyError, "error", "The studies and participants could not be loaded.", err.message);
     return;
@@ -178,9 +179,12 @@ function fillStudies(chooseId) {
 }
 
 function fillParticipants(chosen) {
-  filterSelect.replaceChildren(el("option", { value: "" }, "All participants"), ...participants.map((p) => el("option", { value: String(p.id) }, p.code)));
+  filterSelect.replaceChildren(
+    el("option", { value: "" }, "All participants"),
+    ...participants.map((p) => el("option", { value: String(p.id) }, p.archived ? `${p.code} (archived)` : p.code)),
+  );
   if (chosen) filterSelect.value = String(chosen);
-  fillParticipantSelect(startParticipant, participants, chosen || startParticipant.value);
+  fillParticipantSelect(startParticipant, participants.filter((p) => !p.archived), chosen || startParticipant.value);
   // The calibration is not needed for a session: show plain codes.
   for (const o of startParticipant.options) {
     const p = participants.find((x) => String(x.id) === o.value);
