@@ -244,9 +244,12 @@ def create_user(body: UserIn, store: StoreDep) -> UserOut:
 @router.patch(
     "/users/{user_id}", response_model=UserOut, summary="Change an account's role, password or state"
 )
-def update_user(user_id: int, body: UserPatch, store: StoreDep) -> UserOut:
+def update_user(user_id: int, body: UserPatch, store: StoreDep, who: PrincipalDep) -> UserOut:
+    assert who.user is not None  # ADMIN access
     return UserOut.of(
-        store.accounts.update_user(user_id, role=body.role, active=body.active, password=body.password)
+        store.accounts.update_user(
+            user_id, role=body.role, active=body.active, password=body.password, by=who.user.id
+        )
     )
 
 

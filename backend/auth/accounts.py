@@ -29,6 +29,7 @@ from sqlalchemy import ForeignKey, String, Text, select
 from sqlalchemy.orm import Mapped, Session, mapped_column, sessionmaker
 
 from backend.errors import ConflictError, InputDataError, NotFoundError
+from backend.study.audit import add_audit
 from backend.study.db import Base, utcnow
 
 Role = Literal["admin", "clinician", "analyst"]
@@ -224,21 +225,42 @@ class AccountStore:
         active: bool | None = None,
         password: str | None = None,
         keep_login: str | None = None,
+        by: int | None = None,
     ) -> User:
         """Change an account. Disabling it or setting its password ends its logins (all but
-        ``keep_login``, the cookie token of the login that changes its own password)."""
+        ``keep_login``, the cookie token of the login that changes its own password).
+
+        ``by`` is the admin making the change: nobody disables or demotes themselves (another
+        admin does it), and the last active admin is never disabled or demoted, so someone
+        can always manage the accounts."""
         if role is not None and role not in ROLES:
             raise InputDataError(f"a role is one of {', '.join(ROLES)}; got {role!r}")
         if password is not None:
             check_password_strength(password)
         with self._session.begin() as s:
             row = _get_user(s, user_id)
+            if by == user_id and active is False:
+                raise ConflictError(
+                    "you cannot disable your own account: ask another admin to do it"
+                )
+            if by == user_id and role not in (None, row.role):
+                raise ConflictError(
+                    "you cannot change your own role: ask another admin to do it"
+                )
             if (role not in (None, "admin") or active is False) and row.role == "admin" and row.active:
-                others = s.scalars(
-                    select(UserRow).where(UserRow.role == "admin", UserRow.active, UserRow.id != user_id)
-                ).first()
-                if others is None:
+                # Locked, so two admins disabling each other at once cannot both succeed (PostgreSQL).
+                admins = s.scalars(
+                    select(UserRow.id).where(UserRow.role == "admin", UserRow.active).with_for_update()
+                ).all()
+                if not set(admins) - {user_id}:
                     raise ConflictError("this is the last active admin: make another admin first")
+            if by is not None:  # an admin's change: into the audit trail with it
+                if role is not None and role != row.role:
+                    add_audit(s, by, "user.role", "user", row.id, f"{row.username}: {row.role} -> {role}")
+                if active is not None and active != row.active:
+                    add_audit(s, by, "user.enable" if active else "user.disable", "user", row.id, row.username)
+                if password is not None and by != user_id:
+                    add_audit(s, by, "user.password_reset", "user", row.id, row.username)
             if role is not None:
                 row.role = role
             if active is not None:

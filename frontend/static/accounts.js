@@ -167,6 +167,18 @@ async function loadUsers() {
 
 function userRow(u) {
   const self = me?.user?.id === u.id;
+  if (self) {
+    // Nobody disables or demotes themselves (the server refuses it too): the console must keep an admin.
+    return el(
+      "tr",
+      { "data-user": u.username },
+      el("td", {}, el("strong", {}, u.username), el("span", { class: "muted" }, " (you)")),
+      el("td", {}, ROLE_TEXT[u.role] || u.role),
+      el("td", {}, el("span", { class: "badge badge-ok" }, "active")),
+      el("td", {}, fmtDate(u.created_at)),
+      el("td", { class: "small muted" }, "Your own account: change your password above. Another admin can change your role or disable you."),
+    );
+  }
   const roleSel = el("select", { "aria-label": `Role of ${u.username}`, class: "acc-role" }, ...Object.keys(ROLE_TEXT).map((r) => el("option", { value: r }, ROLE_TEXT[r])));
   roleSel.value = u.role;
   const saveRole = el("button", { type: "button", class: "btn btn-small", disabled: true }, "Change role");
@@ -201,7 +213,7 @@ function userRow(u) {
   return el(
     "tr",
     { "data-user": u.username, class: u.active ? null : "acc-revoked" },
-    el("td", {}, el("strong", {}, u.username), self ? el("span", { class: "muted" }, " (you)") : null),
+    el("td", {}, el("strong", {}, u.username)),
     el("td", {}, el("div", { class: "row acc-actions" }, roleSel, saveRole)),
     el("td", {}, u.active ? el("span", { class: "badge badge-ok" }, "active") : el("span", { class: "badge badge-neutral" }, "disabled")),
     el("td", {}, fmtDate(u.created_at)),

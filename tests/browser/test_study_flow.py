@@ -511,3 +511,39 @@ def test_accounts_page_tokens_password_admin_actions_and_session_paging(
     flow.shot(pg, artifacts, "flow15_sessions_paged", top=False)
     admin.check()
     admin.close()
+
+
+def test_the_admins_own_row_offers_no_disable_nor_role_change(served: ServedApp, browser: Any) -> None:
+    """Issue 13: the signed-in admin's own row offered "Disable"; another admin's row keeps it."""
+    from tests.authn import account, browser_login
+
+    base = served.url
+    store = served.app.state.store
+    me = store.accounts.get_user(account(store, "admin"))
+    store.accounts.create_user("other-admin", "the other admin's password", "admin")
+    admin = Browser(browser, {"width": 1440, "height": 1000})
+    browser_login(admin.context, base, store, "admin")
+    pg = admin.page
+    pg.goto(base + "/accounts", wait_until="domcontentloaded")
+    own = pg.locator(f'#users-table tr[data-user="{me.username}"]')
+    own.wait_for()
+    assert "(you)" in own.inner_text()
+    assert own.get_by_role("button").count() == 0, own.inner_html()  # no Disable, Change role, Reset
+    assert own.locator("select").count() == 0
+    assert "Another admin can change your role or disable you" in own.inner_text()
+    other = pg.locator('#users-table tr[data-user="other-admin"]')
+    assert other.get_by_role("button", name="Disable other-admin").is_visible()
+    assert other.get_by_label("Role of other-admin", exact=True).is_visible()
+    # Even sent by hand, the server refuses it with a sentence.
+    refused = pg.evaluate(
+        """async (id) => {
+          const csrf = document.cookie.match(/vergence_csrf=([^;]+)/)[1];
+          const r = await fetch(`/api/v1/users/${id}`, { method: 'PATCH', headers: { 'Content-Type': 'application/json', 'X-CSRF-Token': decodeURIComponent(csrf) }, body: JSON.stringify({ active: false }) });
+          return [r.status, (await r.json()).detail];
+        }""",
+        me.id,
+    )
+    assert refused[0] == 409 and "you cannot disable your own account" in refused[1], refused
+    assert store.accounts.get_user(me.id).active
+    admin.check()
+    admin.close()
