@@ -112,13 +112,32 @@ async function refreshImage(eye) {
   const old = img.dataset.url;
   img.src = url;
   img.dataset.url = url;
+  img.hidden = false; // no empty (broken) image before the first frame
   if (old) URL.revokeObjectURL(old);
 }
 
+// The cameras' images show only once the cameras answer. While the answer is "not available"
+// (409: simulated devices, or no GT3D cameras connected), the page says how to get them and
+// asks nothing more until the clinician presses "Check again": asking 4 times a second would
+// not change the answer.
+const camsBox = $("#cams");
 let loaded = false;
-poll(async () => {
+let stopPolling = null;
+
+function notAvailable(message) {
+  showNotice(errorBox, "info", "The eye cameras are not available.", message);
+  const again = el("button", { type: "button", class: "btn btn-small", id: "cams-retry" }, "Check again");
+  again.addEventListener("click", () => {
+    again.disabled = true;
+    startPolling();
+  });
+  errorBox.querySelector(".notice").append(" ", again);
+}
+
+async function tick() {
   try {
     const cams = await api("/devices/eye-cameras");
+    camsBox.hidden = false;
     for (const c of cams) {
       if (!loaded) fillForm(c.eye, c.settings);
       $(`#${c.eye}-fit`).textContent = c.has_image ? fitText(c.fit) : "No frame from this camera yet: check that it is plugged in.";
@@ -127,8 +146,21 @@ poll(async () => {
     showNotice(errorBox, "", null, null);
     await Promise.all(EYES.map(refreshImage));
   } catch (err) {
-    showNotice(errorBox, "error", "The eye cameras are not available.", err.message);
+    if (err.status === 409) {
+      stopPolling?.();
+      stopPolling = null;
+      camsBox.hidden = true;
+      notAvailable(err.message);
+    } else {
+      showNotice(errorBox, "error", "The eye cameras could not be read.", err.message);
+    }
   }
-}, 250);
+}
 
+function startPolling() {
+  stopPolling?.();
+  stopPolling = poll(tick, 250);
+}
+
+startPolling();
 EYES.forEach(wire);

@@ -83,3 +83,48 @@ def test_tune_the_pupil_detector_live(console: str, page: Any, artifacts: Path) 
     page.locator("#left-roi-clear").click()
     page.locator("#left-roi").get_by_text("Whole image").wait_for()
     assert page.js_errors == []  # type: ignore[attr-defined]
+
+
+@pytest.fixture(scope="module")
+def sim_console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    from backend.app import create_app
+    from backend.config import Settings
+
+    settings = Settings(
+        data_dir=tmp_path_factory.mktemp("vergence-eyecams-sim"),
+        sim={"arm_model": "builtin"},
+        server={"host": "127.0.0.1", "enable_viser": False},
+    )
+    with ServedApp(create_app(settings, start_threads=False)) as served:
+        yield served.url
+
+
+def test_in_simulation_the_page_says_so_once_and_stops_asking(sim_console: str, page: Any) -> None:
+    """Issue 13: in simulation the page showed broken images and asked for the cameras (a 409)
+    four times a second. It shows the message only, and asks again when told to."""
+    asked: list[int] = []
+
+    def on_response(resp: Any) -> None:
+        if resp.url.endswith("/api/v1/devices/eye-cameras"):
+            asked.append(resp.status)
+
+    page.on("response", on_response)
+    page.goto(f"{sim_console}/devices/eye-cameras", wait_until="domcontentloaded")
+    notice = page.locator("#cams-error .notice")
+    notice.get_by_text("The eye cameras are not available").wait_for()
+    assert "--hardware" in notice.inner_text() and "GT3D" in notice.inner_text()
+    assert page.locator("img:visible").count() == 0, "no (broken) camera images without cameras"
+    assert page.locator("#cams").is_hidden()
+    # Long enough for the old page to have asked a dozen times more.
+    page.wait_for_timeout(3000)
+    assert asked == [409], asked
+
+    with page.expect_response(lambda r: r.url.endswith("/api/v1/devices/eye-cameras")):
+        page.get_by_role("button", name="Check again").click()
+    page.wait_for_function("() => !document.querySelector('#cams-retry').disabled")
+    assert asked == [409, 409], asked
+    assert notice.get_by_text("The eye cameras are not available").is_visible()
+    assert page.locator("img:visible").count() == 0
+    page.wait_for_timeout(1000)
+    assert asked == [409, 409], asked
+    assert page.js_errors == [], page.js_errors
