@@ -73,14 +73,37 @@ export async function api(path, { method = "GET", body, signal } = {}) {
       data = null;
     }
   }
-  if (resp.status === 401 && path !== "/auth/login") throw new ApiError(LOGGED_OUT, 401);
-  if (!resp.ok) {
-    const msg =
-      (data && detailText(data.detail)) ||
-      `The server answered ${resp.status} ${resp.statusText || ""}. Reload the page and try again; if it persists, check the server log.`;
-    throw new ApiError(sentence(msg), resp.status);
-  }
+  if (!resp.ok) throw errorOf(resp, data, path);
   return data;
+}
+
+function errorOf(resp, data, path) {
+  if (resp.status === 401 && path !== "/auth/login") return new ApiError(LOGGED_OUT, 401);
+  const msg =
+    (data && detailText(data.detail)) ||
+    `The server answered ${resp.status} ${resp.statusText || ""}. Reload the page and try again; if it persists, check the server log.`;
+  return new ApiError(sentence(msg), resp.status);
+}
+
+// The ApiError for a response that is not ok (its JSON detail as a sentence), for callers that
+// fetch something other than JSON (downloads).
+export async function responseError(resp) {
+  let data = null;
+  try {
+    data = JSON.parse(await resp.text());
+  } catch {
+    data = null;
+  }
+  return errorOf(resp, data, "");
+}
+
+// A size for people: "840 kB", "7.9 MB".
+export function fmtBytes(n) {
+  if (!Number.isFinite(n)) return "–";
+  if (n < 1000) return `${n} B`;
+  if (n < 1e6) return `${Math.round(n / 1000)} kB`;
+  if (n < 1e9) return `${(n / 1e6).toFixed(1)} MB`;
+  return `${(n / 1e9).toFixed(2)} GB`;
 }
 
 // Element helper: el("td", {class: "num"}, "1.2").

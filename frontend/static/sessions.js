@@ -3,7 +3,7 @@
 // streams, the NASA-TLX questionnaires and EMG imports filed with it, its export, and a
 // one-time questionnaire link for the participant. Clinicians and admins start and end
 // sessions; analysts read and export (the server refuses their changes anyway).
-import { API, api, copyField, el, fillParticipantSelect, fmt, fmtDate, showNotice, $ } from "./api.js";
+import { API, ApiError, api, copyField, el, fillParticipantSelect, fmt, fmtBytes, fmtDate, responseError, showNotice, $ } from "./api.js";
 
 const PAGE = 20; // sessions per "Show more"
 const EVENTS_PAGE = 500; // the API's largest page
@@ -96,29 +96,69 @@ function setExportLink(a, status, url, filename) {
   a.dataset.status = status.id;
 }
 
-// The archive is built while it is sent, so its size is not known in advance: the browser's
-// own downloads list shows its progress; this page says when it was asked for.
-function exportClicked(ev) {
+// The archive is built while it is sent, so its size is not known in advance. The page fetches
+// it itself (instead of a plain link) so that it can say how far it got, that it finished and
+// how large it was, or why it failed and what to do; the finished archive is then handed to
+// the browser as a download.
+async function exportClicked(ev) {
   const a = ev.currentTarget;
-  if (!a.getAttribute("href") || a.getAttribute("href") === "#") {
-    ev.preventDefault();
-    return;
-  }
+  ev.preventDefault();
+  const href = a.getAttribute("href");
+  if (!href || href === "#" || a.dataset.busy) return;
   const status = document.getElementById(a.dataset.status);
-  const at = new Date().toLocaleTimeString(undefined, { hour: "2-digit", minute: "2-digit" });
-  status.replaceChildren(
+  const filename = a.getAttribute("download") || "vergence-export.zip";
+  const say = (...parts) => {
+    status.replaceChildren(...parts);
+    status.classList.remove("muted", "ses-export-failed");
+  };
+  a.dataset.busy = "1";
+  a.setAttribute("aria-disabled", "true");
+  say(
     el("span", { class: "ses-spinner", "aria-hidden": "true" }),
     el("strong", {}, "Preparing the archive… "),
-    "The server builds it while sending it, so your browser's downloads list shows it, with its progress, as soon as the first bytes arrive; a long session can take a minute to start. You can keep working here.",
+    "The server builds it while sending it; a long session can take a minute to start. You can keep working here.",
   );
-  status.classList.remove("muted");
-  clearTimeout(status._done);
-  status._done = setTimeout(() => {
-    status.replaceChildren(
-      el("strong", {}, `Archive asked for at ${at}. `),
-      "Your browser's downloads list shows it and its progress. If it failed there (for example after a long pause: logins last 12 hours), log in again and press the button once more.",
+  let received = 0;
+  try {
+    const resp = await fetch(href, { cache: "no-store" });
+    if (!resp.ok) throw await responseError(resp);
+    const reader = resp.body.getReader();
+    const chunks = [];
+    let shown = 0;
+    for (;;) {
+      const { done, value } = await reader.read();
+      if (done) break;
+      chunks.push(value);
+      received += value.length;
+      if (received - shown >= 1e6 || !shown) {
+        shown = received;
+        say(el("span", { class: "ses-spinner", "aria-hidden": "true" }), el("strong", {}, "Receiving the archive… "), `${fmtBytes(received)} so far.`);
+      }
+    }
+    const url = URL.createObjectURL(new Blob(chunks, { type: "application/zip" }));
+    const save = el("a", { href: url, download: filename, hidden: true });
+    document.body.append(save);
+    save.click();
+    save.remove();
+    setTimeout(() => URL.revokeObjectURL(url), 60_000);
+    const at = new Date().toLocaleTimeString(undefined, { hour: "2-digit", minute: "2-digit" });
+    say(
+      el("strong", {}, `Download finished at ${at}: ${filename}, ${fmtBytes(received)}. `),
+      "It is in your browser's downloads. If it is not there, press the button again.",
     );
-  }, 30000);
+  } catch (err) {
+    const why =
+      err instanceof ApiError
+        ? err.message
+        : received
+          ? `The connection broke after ${fmtBytes(received)}, so nothing was saved. Check that the console server is running, then press the button again.`
+          : "The console server is not answering. Check that it is running, then press the button again.";
+    say(el("strong", {}, "The download failed. "), why);
+    status.classList.add("ses-export-failed");
+  } finally {
+    delete a.dataset.busy;
+    a.removeAttribute("aria-disabled");
+  }
 }
 $("#study-export").addEventListener("click", exportClicked);
 $("#session-export").addEventListener("click", exportClicked);
@@ -400,6 +440,7 @@ async function openSession(id) {
     $("#end-confirm").hidden = true;
     const st = $("#session-export-status");
     st.textContent = "The session's runs, events, recorded streams, questionnaires and EMG imports as one ZIP archive.";
+    st.classList.remove("ses-export-failed");
     st.classList.add("muted");
   }
   detail.hidden = false;

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import re
 import zipfile
 from collections.abc import Iterator
@@ -349,7 +350,7 @@ def test_clinician_study_flow_tlx_link_emg_export(
     assert download_link.get_attribute("download") is not None
     with pg.expect_download(timeout=60_000) as info:
         download_link.click()
-    assert "Preparing the archive" in pg.locator("#session-export-status").inner_text()
+    pg.locator("#session-export-status", has_text="Download finished").wait_for()
     download = info.value
     assert download.failure() is None, download.failure()
     assert download.suggested_filename == f"vergence-study-{study_id}-ses-{sid}.zip"
@@ -547,3 +548,49 @@ def test_the_admins_own_row_offers_no_disable_nor_role_change(served: ServedApp,
     assert store.accounts.get_user(me.id).active
     admin.check()
     admin.close()
+
+
+def test_the_export_status_says_when_the_download_finished_or_failed(
+    served: ServedApp, browser: Any, tmp_path: Path
+) -> None:
+    """Issue 13: after the download had finished, the status still said "Preparing the
+    archive…". It says that it finished, with the archive's size, or why it failed and what to do."""
+    from tests.authn import browser_login
+
+    base = served.url
+    store = served.app.state.store
+    study = api_request(base, "/studies", {"name": "Export status study"})["id"]
+    pid = api_request(base, "/participants", {"code": "EX01"})["id"]
+    session = api_request(base, "/sessions", {"participant_id": pid, "study_id": study, "record": False})
+    api_request(base, f"/sessions/{session['id']}/events", {"kind": "note", "detail": {"text": "export status"}})
+    api_request(base, f"/sessions/{session['id']}/end", {})
+    user = Browser(browser, {"width": 1280, "height": 800})
+    browser_login(user.context, base, store, "clinician")
+    pg = user.page
+    pg.goto(f"{base}/sessions?session_id={session['id']}", wait_until="domcontentloaded")
+    status = pg.locator("#session-export-status")
+    link = pg.get_by_role("link", name="Download session export")
+    link.wait_for()
+    with pg.expect_download(timeout=60_000) as info:
+        link.click()
+    download = info.value
+    assert download.failure() is None, download.failure()
+    saved = tmp_path / download.suggested_filename
+    download.save_as(str(saved))
+    assert zipfile.ZipFile(saved).namelist()
+    status.get_by_text("Download finished").wait_for()
+    text = status.inner_text()
+    assert "Preparing" not in text and download.suggested_filename in text, text
+    size = saved.stat().st_size
+    shown = f"{math.floor(size / 1000 + 0.5)} kB" if size < 1e6 else f"{size / 1e6:.1f} MB"  # as the page rounds
+    assert shown in text, (shown, text)
+    assert "press the button again" in text  # what to do if it is not in the downloads
+
+    # The login ends (12 hours, or logged out elsewhere): the status says so, and what to do.
+    cookie = next(c for c in user.context.cookies() if c["name"] == "vergence_session")
+    store.accounts.close_login(cookie["value"])
+    link.click()
+    status.get_by_text("The download failed").wait_for()
+    assert "logged out" in status.inner_text() and "Log in again" in status.inner_text(), status.inner_text()
+    user.check()
+    user.close()
