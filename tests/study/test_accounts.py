@@ -57,6 +57,21 @@ def test_disabling_ends_logins_and_tokens_and_the_last_admin_stays(store: Store)
     assert store.accounts.get_user(admin.id).role == "admin"
 
 
+def test_nobody_disables_or_demotes_themselves_and_admins_changes_are_audited(store: Store) -> None:
+    a = store.accounts.create_user("root", PW, "admin")
+    b = store.accounts.create_user("second", PW, "admin")
+    with pytest.raises(ConflictError, match="cannot disable your own account"):
+        store.accounts.update_user(a.id, active=False, by=a.id)
+    with pytest.raises(ConflictError, match="cannot change your own role"):
+        store.accounts.update_user(a.id, role="analyst", by=a.id)
+    store.accounts.update_user(b.id, active=False, by=a.id)
+    with pytest.raises(ConflictError, match="last active admin"):  # b is disabled: a is the last
+        store.accounts.update_user(a.id, active=False, by=b.id)
+    assert store.accounts.get_user(a.id).active
+    entries, _ = store.audit.entries(object_type="user")
+    assert [(e.action, e.username, e.object_id) for e in entries] == [("user.disable", "root", b.id)]
+
+
 def test_tokens_are_shown_once_stored_hashed_and_revocable(store: Store) -> None:
     bo = store.accounts.create_user("bo", PW, "analyst")
     tok, secret = store.accounts.create_token(bo.id, "R analysis")

@@ -29,6 +29,38 @@ def test_bad_codes_are_refused(store: Store, code: str) -> None:
         store.create_participant(code)
 
 
+def test_a_long_code_is_refused_with_the_limit(store: Store) -> None:
+    with pytest.raises(InputDataError, match=r"at most 32 characters \(this one has 300\)"):
+        store.create_participant("P" * 300)
+    assert store.list_participants(archived=None) == []
+
+
+def test_archiving_keeps_the_participant_and_writes_the_audit_trail(store: Store) -> None:
+    admin = store.accounts.create_user("root", "a long enough password", "admin")
+    p = store.create_participant("A01")
+    store.create_participant("A02")
+    session = store.sessions.start_session(store.default_study().id, p.id, record=False)
+    with pytest.raises(ConflictError, match=f"session {session.id} running"):
+        store.set_participant_archived(p.id, True, by=admin.id)
+    assert store.audit.entries()[1] == 0  # a refused change leaves no trace
+    store.sessions.end_session(session.id)
+    archived = store.set_participant_archived(p.id, True, by=admin.id)
+    assert archived.archived and archived.archived_by == "root"
+    assert [x.code for x in store.list_participants()] == ["A02"]
+    assert [x.code for x in store.list_participants(archived=True)] == ["A01"]
+    assert store.count_participants(archived=None) == 2
+    with pytest.raises(ConflictError, match="A01 is archived"):
+        store.active_participant(p.id)
+    with pytest.raises(ConflictError, match="A01 is archived"):
+        store.sessions.start_session(store.default_study().id, p.id, record=False)
+    assert store.sessions.get_session(session.id).participant_id == p.id  # nothing of theirs is gone
+    store.set_participant_archived(p.id, False, by=None)  # the command line: no account
+    entries, total = store.audit.entries(object_type="participant", object_id=p.id)
+    assert total == 2
+    assert [(e.action, e.username) for e in entries] == [("participant.unarchive", None), ("participant.archive", "root")]
+    assert not store.active_participant(p.id).archived
+
+
 def test_accepting_a_calibration_supersedes_the_previous_one(store: Store, db_url: str) -> None:
     p = store.create_participant("P02")
     a = store.add_calibration(p.id, "gp", b"model-a", {"split": None}, 800, 0.9)
