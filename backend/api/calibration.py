@@ -38,6 +38,7 @@ def get_calibration(calibration_id: int, store: StoreDep) -> dict[str, Any]:
         "validation": report.get("validation"),
         "baseline": report.get("baseline"),
         "lag_s": report.get("lag_s"),
+        "points": report.get("points"),
         "plots": {"true_vs_predicted": f"{base}/true_vs_predicted.png", "histogram": f"{base}/histogram.png"},
     }
 

@@ -222,12 +222,27 @@ class FixationEvaluation:
     def n_missing(self) -> int:
         return int(np.sum(self.n_samples == 0))
 
+    @property
+    def n_over_4cm(self) -> int:
+        return int(np.sum(self.error_cm > OUTLIER_CM))
+
+    @property
+    def n_over_4cm_outside_95(self) -> int | None:
+        """Of the fixations off by more than 4 cm, how many the model's 95 % region (from the
+        window's median predicted sd) did not contain; None for a model without sd."""
+        if self.sd_cm is None:
+            return None
+        over = self.error_cm > OUTLIER_CM
+        return int(np.sum(over & _outside_95(self.true_cm, self.predicted_cm, self.sd_cm)))
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "method": self.method,
             **self.summary.to_dict(),
             "n_fixations": int(self.true_cm.shape[0]),
             "n_missing": self.n_missing,
+            "n_over_4cm": self.n_over_4cm,
+            "n_over_4cm_outside_95": self.n_over_4cm_outside_95,
             "true_cm": _rows(self.true_cm),
             "predicted_cm": _rows(self.predicted_cm),
             "sd_cm": _rows(self.sd_cm),

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.calibration.evaluation import evaluate_fixations, evaluate_split
+from backend.calibration.evaluation import SplitEvaluation, evaluate_fixations, evaluate_split
 from backend.calibration.model import CalibrationData, FitOptions, fit_calibration, fit_points, select_points
 from backend.calibration.trajectory import FixationWindow
 from backend.errors import CalibrationError
@@ -36,6 +36,9 @@ class CalibrationRecording:
     marker: Sequence[MarkerSample]
     validation_eye: Sequence[BinocularSample]
     validation_windows: Sequence[FixationWindow]
+    # What the live collector accepted while recording (the progress display's count), so
+    # the report can say how the fit's own selection differs from it.
+    accepted_during_run: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,9 +108,9 @@ def fit_and_evaluate(
     points, _summary = select_points(data, options)
     report: dict[str, Any] = {"method": method, "lag_s": lag_s, "n_points": len(points)}
     stage("scoring", 0.5, 0.6)("70/30 split", 0.0)
-    report["split"] = _metrics(
-        evaluate_split(points, method, np.random.default_rng(seed), options=options).to_dict()
-    )
+    split = evaluate_split(points, method, np.random.default_rng(seed), options=options)
+    report["split"] = _metrics(split.to_dict())
+    report["points"] = _point_counts(recording.accepted_during_run, len(points), model.info, split)
     v_t, v_left, v_right = pupil_arrays(recording.validation_eye)
     windows = list(recording.validation_windows)
     validation = evaluate_fixations(model, v_t, v_left, v_right, windows) if windows else None
@@ -140,6 +143,32 @@ def fit_and_evaluate(
     )
 
 
+def _point_counts(
+    accepted_during_run: int | None, n_selected: int, info: dict[str, Any], split: SplitEvaluation
+) -> dict[str, Any]:
+    """Each count of calibration points the console shows, and how one leads to the next.
+
+    ``accepted_during_run``: the live count (no lag correction, the default fast-movement
+    threshold); ``selected``: the fit's own choice from the same samples, with the measured
+    marker lag and this recording's fast-movement threshold; ``used``: the model's training
+    points, after the residual outliers were removed (``robust.inlier_mask``); ``split_*``:
+    the 70/30 split of the selected points.
+    """
+    n_fitted = int(info.get("n_points", n_selected))
+    n_outliers = int(info.get("n_outliers", 0))
+    used = int(info.get("n_used", n_fitted - n_outliers))
+    return {
+        "accepted_during_run": accepted_during_run,
+        "selected": n_selected,
+        # The GP fits at most FitOptions.max_points of them (a random subset).
+        "fitted": min(n_fitted, used + n_outliers),
+        "outliers": n_outliers,
+        "used": used,
+        "split_train": split.n_train,
+        "split_test": split.n_test,
+    }
+
+
 def _metrics(scored: dict[str, Any]) -> dict[str, Any]:
     """The console's metrics layout from an evaluation's ``to_dict`` (split or fixations).
 
@@ -147,18 +176,15 @@ def _metrics(scored: dict[str, Any]) -> dict[str, Any]:
     sec. IV: the share of errors above 4 cm and how many of those the 95 % interval missed.
     """
     errors = scored.get("error_cm")
-    if errors is not None:  # fixations: derive the outlier counts from the per-fixation errors
-        e = np.array([np.nan if v is None else v for v in errors], dtype=float)
-        e = e[np.isfinite(e)]
-        n_points = int(len(e))
-        n_over = int(np.sum(e > OUTLIER_CM))
+    n_over = int(scored["n_over_4cm"])
+    if errors is not None:  # fixations: scored are those with a prediction
+        n_points = sum(1 for v in errors if v is not None)
         share = float(n_over / n_points) if n_points else None
-        outside = None
     else:
         n_points = int(scored["n_test"])
-        n_over = int(scored["n_over_4cm"])
         share = scored["share_over_4cm"]
-        outside = scored["n_over_4cm_outside_95"] if scored.get("sd_cm") is not None else None
+    # None only where the method gives no interval (the polynomial), never for a GP.
+    outside = scored["n_over_4cm_outside_95"] if scored.get("sd_cm") is not None else None
     return {
         "n_points": n_points,
         "mae_cm": scored["mae_cm"],
@@ -172,9 +198,6 @@ def _metrics(scored: dict[str, Any]) -> dict[str, Any]:
         "predicted_cm": scored["predicted_cm"],
         "sd_cm_points": scored["sd_cm"],
     }
-
-
-OUTLIER_CM = 4.0
 
 
 def _json_safe(value: Any) -> Any:

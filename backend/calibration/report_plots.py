@@ -3,7 +3,8 @@
 ``true_vs_predicted``: one panel per axis, true against predicted position on the test
 points of the 70/30 split with the 95 % interval as error bars (paper 000 Fig. 3), and
 the static validation fixations on top. ``histogram``: the Euclidean error of the split's
-test points and of the validation fixations (paper 000 Fig. 4), with the 4 cm line.
+test points and of the validation fixations (paper 000 Fig. 4), with the 4 cm line; each
+bar is the share of its set's points (a set's bars add up to 100 %).
 
 The report layout is the one ``backend.calibration.pipeline`` stores: ``split`` and
 ``validation`` each carry ``true_cm`` and ``predicted_cm`` lists of [x, y, z] (and
@@ -16,6 +17,7 @@ import io
 from typing import Any, Literal
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -36,13 +38,17 @@ def _arrays(part: dict[str, Any] | None, key: str) -> np.ndarray | None:
     return a if a.ndim == 2 and a.shape[1] == 3 and len(a) else None
 
 
-def render_plot(report: dict[str, Any], name: PlotName) -> bytes:
+def plot_figure(report: dict[str, Any], name: PlotName) -> Any:
+    """The plot as a matplotlib figure (the caller closes it: ``plt.close(fig)``)."""
     if name == "true_vs_predicted":
-        fig = _true_vs_predicted(report)
-    elif name == "histogram":
-        fig = _histogram(report)
-    else:  # pragma: no cover - the route restricts the name
-        raise CalibrationError(f"unknown plot {name!r}")
+        return _true_vs_predicted(report)
+    if name == "histogram":
+        return _histogram(report)
+    raise CalibrationError(f"unknown plot {name!r}: use true_vs_predicted or histogram")
+
+
+def render_plot(report: dict[str, Any], name: PlotName) -> bytes:
+    fig = plot_figure(report, name)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
@@ -104,13 +110,21 @@ def _histogram(report: dict[str, Any]) -> Any:
         if not len(err):
             continue
         bins = np.linspace(0, max(6.0, float(np.max(err)) * 1.05), 30).tolist()
+        # Each point weighs 1/n: a bar's height is the share of that set's points in it, and
+        # a set's bars add up to 1 (a density would exceed 1 for bins narrower than 1 cm).
         ax.hist(
-            err, bins=bins, color=colour, alpha=0.6, label=f"{label}: mean {err.mean():.2f} cm", density=True
+            err,
+            bins=bins,
+            weights=np.full(len(err), 1.0 / len(err)),
+            color=colour,
+            alpha=0.6,
+            label=f"{label} ({len(err)}): mean {err.mean():.2f} cm",
         )
         drawn = True
     ax.axvline(4.0, color="#b33", lw=1, ls="--", label="4 cm")
+    ax.yaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(xmax=1.0, decimals=0))
     ax.set_xlabel("Euclidean error [cm]")
-    ax.set_ylabel("share of points (density)")
+    ax.set_ylabel("share of the set's points")
     ax.set_title("Calibration error")
     ax.grid(alpha=0.3)
     if drawn:

@@ -208,6 +208,7 @@ class CalibrationRun:
             marker=tuple(self._marker),
             validation_eye=tuple(self._validation_eye),
             validation_windows=self.validation.windows if self.validation is not None else (),
+            accepted_during_run=self._collector.progress().n_accepted,
         )
         self._fit_thread = threading.Thread(target=self._fit, args=(recording,), name="vergence-fit", daemon=True)
         self._fit_thread.start()

@@ -5,7 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from backend.calibration.evaluation import ErrorSummary, evaluate_fixations, evaluate_split, score_split
+from backend.calibration.evaluation import (
+    ErrorSummary,
+    FixationEvaluation,
+    evaluate_fixations,
+    evaluate_split,
+    score_split,
+)
 from backend.calibration.model import FitOptions, select_points
 from backend.calibration.trajectory import FixationWindow
 from backend.types import Vec3
@@ -35,6 +41,23 @@ def test_outliers_and_interval_counts() -> None:
     no_sd = score_split("poly", 10, true, pred, None).to_dict()
     assert no_sd["sd_cm"] is None and no_sd["coverage_95"] is None
     json.dumps(no_sd, allow_nan=False)
+
+
+def test_fixations_count_the_large_errors_their_interval_missed() -> None:
+    # As the split (issue 13): a fixation off by over 4 cm is outside the 95 % interval
+    # unless its predicted sd covers it; a model without sd has no interval at all.
+    true = np.zeros((4, 3))
+    pred = np.array([[5.0, 0, 0], [0, 5.0, 0], [0.1, 0, 0], [np.nan, np.nan, np.nan]])
+    sd = np.array([[0.5, 0.5, 0.5], [4.0, 4.0, 4.0], [0.5, 0.5, 0.5], [np.nan, np.nan, np.nan]])
+    err = np.linalg.norm(pred - true, axis=1)
+    counts = np.array([200, 200, 200, 0])
+    ev = FixationEvaluation("gp", ErrorSummary.of(true, pred), true, pred, sd, counts, err)
+    assert ev.n_over_4cm == 2 and ev.n_over_4cm_outside_95 == 1
+    d = ev.to_dict()
+    assert d["n_over_4cm"] == 2 and d["n_over_4cm_outside_95"] == 1
+    json.dumps(d, allow_nan=False)
+    poly = FixationEvaluation("poly", ErrorSummary.of(true, pred), true, pred, None, counts, err)
+    assert poly.n_over_4cm == 2 and poly.to_dict()["n_over_4cm_outside_95"] is None
 
 
 def test_split_is_70_30(rows) -> None:  # type: ignore[no-untyped-def]
