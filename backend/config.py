@@ -69,7 +69,11 @@ class SimSettings(_Section):
 class CalibrationSettings(_Section):
     # Paper 000: 500-1500 points; at most 2.5 minutes of trajectory.
     duration_s: float = Field(
-        120.0, gt=5.0, le=150.0, description="Length of the calibration trajectory [s] (paper 000: at most 2.5 min)."
+        120.0,
+        gt=5.0,
+        le=150.0,
+        description="Length of the calibration path [s] (paper 000: at most 2.5 min); the countdown, the "
+        "validation points and the fit come on top (GET /api/v1/calibration/plan says how long in all).",
     )
     countdown_s: float = Field(3.0, ge=0.0, le=30.0, description="Countdown shown before the marker starts [s].")
     validation_points: int = Field(9, ge=0, le=27, description="Fixation targets after the trajectory, for validation.")

@@ -5,10 +5,18 @@ from typing import Any, Literal
 from fastapi import APIRouter, Response
 
 from backend.api.deps import StoreDep, SystemDep
-from backend.api.schemas import CalibrationStartIn, CalibrationSummaryOut, ProgressOut
+from backend.api.schemas import CalibrationPlanOut, CalibrationStartIn, CalibrationSummaryOut, ProgressOut
 from backend.calibration.report_plots import render_plot
+from backend.runtime.calibration_run import expected_duration
 
 router = APIRouter(tags=["calibration"])
+
+
+@router.get("/calibration/plan", response_model=CalibrationPlanOut)
+def calibration_plan(system: SystemDep) -> CalibrationPlanOut:
+    """How long a calibration takes with the current settings: countdown, path, still points, fit."""
+    time_scale = system.settings.sim.time_scale if system.sim is not None else 1.0
+    return CalibrationPlanOut.of(expected_duration(system.volume, system.settings.calibration, time_scale))
 
 
 @router.post("/calibration/session", response_model=ProgressOut)

@@ -8,7 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 from backend.control.gaze_cursor import ControlEvent, IssuedCommand
-from backend.runtime.calibration_run import CalibrationProgress
+from backend.runtime.calibration_run import CalibrationProgress, ExpectedDuration
 from backend.runtime.system import ControlState
 from backend.study.store import CalibrationRecord, Participant
 from backend.types import DeviceStatus, GazePoint
@@ -70,6 +70,22 @@ class CalibrationSummaryOut(BaseModel):
 class CalibrationStartIn(BaseModel):
     participant_id: int
     method: Literal["gp", "poly"] = "gp"
+
+
+class CalibrationPlanOut(BaseModel):
+    """How long a calibration takes with the console's settings, phase by phase [s]."""
+
+    countdown_s: float = Field(description="countdown before the marker moves (the arm goes to the start meanwhile)")
+    path_s: float = Field(description="the marker moving along the configured path")
+    validation_points: int = Field(description="still points after the path")
+    validation_hold_s: float = Field(description="how long the marker holds at each still point")
+    validation_s: float = Field(description="moving to the still points and holding each")
+    fitting_s: float = Field(description="estimate of the fit afterwards (it runs at the computer's speed)")
+    total_s: float = Field(description="the sum: what to tell the participant")
+
+    @classmethod
+    def of(cls, d: ExpectedDuration) -> CalibrationPlanOut:
+        return cls(**{f: getattr(d, f) for f in cls.model_fields})
 
 
 class ProgressOut(BaseModel):

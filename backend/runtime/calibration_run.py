@@ -13,6 +13,7 @@ simulated time and live.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from dataclasses import dataclass, field
@@ -45,6 +46,12 @@ _SPEED_HEADROOM = 1.5
 # What the progress display counts towards (paper 000 sec. III: 500-1500 points per calibration).
 _TARGET_POINTS = 1000
 _PROGRESS_WEIGHTS = {"preparing": 0.05, "trajectory": 0.65, "validation": 0.2, "fitting": 0.1}
+
+# What the fit takes after the last still point, for the duration the page announces [s]:
+# about 1100 points, the GP and the polynomial baseline, both scored, took 4 s on a busy
+# 2-core machine; rounded up for slower computers. With the default settings the total is
+# 3 + 120 + 62 + 10 s, about 3 min 15 s, as runs of the simulated participant took.
+FITTING_ESTIMATE_S = 10.0
 
 INSTRUCTIONS = {
     "idle": "Please wait.",
@@ -81,6 +88,58 @@ class CalibrationProgress:
         return CalibrationProgress("idle", None, None, 0.0, 0.0, 0.0, 0.0, 0, instruction=INSTRUCTIONS["idle"])
 
 
+@functools.lru_cache(maxsize=8)
+def calibration_path(
+    volume: WorkVolume, duration_s: float, n_validation: int, seed: int
+) -> tuple[CalibrationTrajectory, np.ndarray]:
+    """The run's path and still points: a pure function of the settings, so the duration
+    announced before a run is the duration of the run (and the run does not recompute it)."""
+    rng = np.random.default_rng(seed)
+    trajectory = calibration_trajectory(
+        volume, rng, target_duration_s=duration_s, max_duration_s=max(duration_s, 150.0)
+    )
+    points = validation_points(volume, n_validation, rng, trajectory=trajectory)
+    points.setflags(write=False)
+    return trajectory, points
+
+
+@dataclass(frozen=True)
+class ExpectedDuration:
+    """How long a calibration with these settings takes, phase by phase [s of the wall clock]."""
+
+    countdown_s: float  # the arm moves the marker to the path's start meanwhile
+    path_s: float  # following the moving marker
+    validation_points: int
+    validation_hold_s: float
+    validation_s: float  # moving to each still point and holding it
+    fitting_s: float  # an estimate (FITTING_ESTIMATE_S): the fit runs at the computer's speed
+    total_s: float
+
+
+def expected_duration(volume: WorkVolume, settings: CalibrationSettings, time_scale: float = 1.0) -> ExpectedDuration:
+    """The duration of a calibration run, computed from the configured path and points.
+
+    ``time_scale``: simulated seconds per wall-clock second (the simulated backend's
+    ``sim.time_scale``); the path and the still points run on that clock, the fit does not.
+    """
+    trajectory, points = calibration_path(volume, settings.duration_s, settings.validation_points, settings.seed)
+    validation_s = 0.0
+    if len(points):
+        end = trajectory.position_at(trajectory.duration_s)
+        plan = validation_plan(points, (end.x, end.y, end.z), hold_s=settings.validation_hold_s)
+        validation_s = plan.trajectory.duration_s
+    countdown, path, validation = (v / time_scale for v in (settings.countdown_s, trajectory.duration_s, validation_s))
+    return ExpectedDuration(
+        countdown_s=round(countdown, 1),
+        path_s=round(path, 1),
+        validation_points=len(points),
+        validation_hold_s=round(settings.validation_hold_s / time_scale, 2),
+        validation_s=round(validation, 1),
+        fitting_s=FITTING_ESTIMATE_S,
+        total_s=round(countdown + path + validation + FITTING_ESTIMATE_S, 1),
+    )
+
+
 class CalibrationRun:
     def __init__(
         self,
@@ -98,11 +157,10 @@ class CalibrationRun:
         self.arm = arm
         self.settings = settings
         self.store = store
-        rng = np.random.default_rng(settings.seed)
-        self.trajectory: CalibrationTrajectory = calibration_trajectory(
-            volume, rng, target_duration_s=settings.duration_s, max_duration_s=max(settings.duration_s, 150.0)
+        self.trajectory: CalibrationTrajectory
+        self.trajectory, self._validation_points = calibration_path(
+            volume, settings.duration_s, settings.validation_points, settings.seed
         )
-        self._validation_points = validation_points(volume, settings.validation_points, rng, trajectory=self.trajectory)
         # The plan's windows are on the clock, so it is made when validation starts.
         self.validation: ValidationPlan | None = self._plan_validation(0.0)
         self._speed_cm_s = min(max_speed_cm_s, self.trajectory.peak_speed_cm_s() * _SPEED_HEADROOM)

@@ -292,6 +292,15 @@ class VergenceSystem:
                 raise ConflictError("a calibration is already running: wait for it to finish or cancel it")
             if self._cursor is not None:
                 raise ConflictError("live control is running: stop it before calibrating")
+            # A result nobody has decided on must not be buried under a new one: the
+            # clinician accepts or rejects it first (the page asks, then rejects it).
+            latest = self.store.list_calibrations(participant.id)[:1]
+            if latest and latest[0].status == "pending":
+                raise ConflictError(
+                    f"calibration #{latest[0].id} of participant {participant.code} is still awaiting review: "
+                    "accept or reject it first (Calibration page, or POST "
+                    f"/api/v1/calibrations/{latest[0].id}/reject), then start a new one"
+                )
             run = CalibrationRun(
                 participant_id=participant.id,
                 method=method,
