@@ -82,6 +82,10 @@ class CalibrationPlanOut(BaseModel):
     validation_s: float = Field(description="moving to the still points and holding each")
     fitting_s: float = Field(description="estimate of the fit afterwards (it runs at the computer's speed)")
     total_s: float = Field(description="the sum: what to tell the participant")
+    time_scale: float = Field(
+        description="simulated seconds per wall-clock second (simulated devices; 1 otherwise): these durations "
+        "are wall-clock time, the run's progress counts simulated seconds"
+    )
 
     @classmethod
     def of(cls, d: ExpectedDuration) -> CalibrationPlanOut:

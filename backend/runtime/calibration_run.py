@@ -114,6 +114,7 @@ class ExpectedDuration:
     validation_s: float  # moving to each still point and holding it
     fitting_s: float  # an estimate (FITTING_ESTIMATE_S): the fit runs at the computer's speed
     total_s: float
+    time_scale: float = 1.0  # simulated seconds per wall-clock second (the progress counts those)
 
 
 def expected_duration(volume: WorkVolume, settings: CalibrationSettings, time_scale: float = 1.0) -> ExpectedDuration:
@@ -137,6 +138,7 @@ def expected_duration(volume: WorkVolume, settings: CalibrationSettings, time_sc
         validation_s=round(validation, 1),
         fitting_s=FITTING_ESTIMATE_S,
         total_s=round(countdown + path + validation + FITTING_ESTIMATE_S, 1),
+        time_scale=time_scale,
     )
 
 

@@ -89,7 +89,7 @@ def test_the_announced_duration_is_computed_from_the_configured_path_and_points(
     assert plan["countdown_s"] == pytest.approx(CALIBRATION["countdown_s"] / scale, abs=0.05)
     assert plan["path_s"] == pytest.approx(path.duration_s / scale, abs=0.05)
     assert plan["validation_s"] == pytest.approx(validation_s / scale, abs=0.05)
-    assert plan["fitting_s"] == FITTING_ESTIMATE_S
+    assert plan["fitting_s"] == FITTING_ESTIMATE_S and plan["time_scale"] == scale
     expected = (CALIBRATION["countdown_s"] + path.duration_s + validation_s) / scale + FITTING_ESTIMATE_S
     assert plan["total_s"] == pytest.approx(expected, abs=0.1)
 
