@@ -14,13 +14,50 @@ const PHASE_LABEL = {
 };
 const STEP_ORDER = ["preparing", "trajectory", "validation", "fitting", "done"];
 const METHOD_LABEL = { gp: "Gaussian process", poly: "Polynomial" };
-const REASON_LABEL = {
-  pupil_invalid: "pupil not found (blink or lost track)",
-  blink_edge: "just before or after a blink",
-  saccade: "fast eye movement",
-  no_marker: "no marker position",
-  rate_limit: "skipped to keep points 0.1 s apart",
-  outlier: "outliers",
+// Why samples were not taken, in plain words, and what share of all samples is usual.
+// Blinks: 10-20 a minute (Bentivoglio et al. 1997) lose the pupil for 0.1-0.4 s each
+// (Caffier et al. 2003), 2-13 % of the time, and low-cost trackers lose about 1 % of frames
+// per eye besides. Every blink or lost frame also costs 0.1 s either side (the lid moves
+// the pupil's centre): 0.2 s each, up to about a quarter of the samples when frames are
+// lost in short bursts. Smooth pursuit of the marker (about 13 deg/s) needs few catch-up
+// jumps. Above ``usual`` the line says what to check.
+const REASONS = {
+  pupil_invalid: {
+    label: "pupil not found",
+    means: "the camera did not find one or both pupils: the eyes were closed (a blink) or a pupil was out of view",
+    usual: 0.15,
+    check: "Check the eye cameras' view and lighting, and that the participant's head stays in place.",
+  },
+  blink_edge: {
+    label: "just before or after a blink",
+    means: "for 0.1 s either side of a blink or a lost camera frame the lid moves over the pupil and shifts its centre, so these samples are dropped too",
+    usual: 0.25,
+    check: "The cameras lose many frames: check their view and lighting.",
+  },
+  saccade: {
+    label: "fast eye movement",
+    means: "the eye jumped instead of following the marker smoothly (a catch-up jump, or a reflection taken for the pupil), so it did not show where the marker was",
+    usual: 0.05,
+    check: "Check the participant can see the marker all along the path and follows it calmly.",
+  },
+  no_marker: {
+    label: "no marker position",
+    means: "the marker's position was not known at that moment (its tracking had a gap)",
+    usual: 0.01,
+    check: "Check the marker source on the Devices page.",
+  },
+  outlier: {
+    label: "outliers",
+    means: "far from where the pupils said the marker was",
+    usual: 0.05,
+    check: "Check the participant kept looking at the marker.",
+  },
+  rate_limit: {
+    label: "skipped to keep points 0.1 s apart",
+    means: "not a quality problem: neighbouring camera frames carry the same information, so at most 10 points a second are kept",
+    usual: 1,
+    check: "",
+  },
 };
 
 const select = $("#participant");
@@ -38,6 +75,23 @@ let shownCalibrationId = null;
 let lastState = null;
 let lastMethod = "gp";
 let lastParticipant = null;
+
+// Start, cancel and redo change the run. A progress poll sent before one of them answers
+// with the state before it: its answer is dropped, or it would undo what the action showed
+// (a cancelled run shown running, a finished result shown again after Redo).
+let actionSeq = 0;
+let acting = 0;
+
+async function act(fn) {
+  acting += 1;
+  actionSeq += 1;
+  try {
+    return await fn();
+  } finally {
+    actionSeq += 1;
+    acting -= 1;
+  }
+}
 
 function method() {
   return document.querySelector('input[name="method"]:checked')?.value || "gp";
@@ -74,7 +128,7 @@ function renderProgress(p) {
   $("#phase").textContent = PHASE_LABEL[p.state] || p.state;
   if (p.state === "preparing" && p.countdown_s > 0) $("#phase").textContent += ` — starts in ${Math.ceil(p.countdown_s)} s`;
   $("#time").textContent = p.state === "idle" ? "–" : `${fmtDuration(p.elapsed_s)} / ${active ? fmtDuration(p.remaining_s) : "0:00"}`;
-  $("#accepted").textContent = p.state === "idle" ? "–" : String(p.accepted_points ?? 0);
+  $("#accepted").textContent = p.state === "idle" ? "–" : count(p.accepted_points ?? 0);
   $("#validation").textContent = validationText(p);
   renderRejected(p);
   $("#instruction").textContent = active
@@ -114,21 +168,55 @@ export function validationText(p) {
   return `${Math.max(0, Math.min(p.validation_index ?? 0, p.validation_total))} of ${p.validation_total}`;
 }
 
-// Rejected samples by reason, one per line; samples skipped only to space the points out
-// are not a quality problem and are listed last, muted.
+const count = (n) => Number(n).toLocaleString("en-GB");
+
+// Rejected samples by reason, one per line with its share of all the samples the cameras
+// gave, what it means and whether that share is usual; samples skipped only to space the
+// points out are not a quality problem and are listed last, muted.
+export function rejectedLines(accepted, rejected) {
+  const entries = Object.entries(rejected || {}).filter(([, n]) => n > 0);
+  const total = (accepted || 0) + entries.reduce((sum, [, n]) => sum + n, 0);
+  entries.sort(([a, na], [b, nb]) => (a === "rate_limit") - (b === "rate_limit") || nb - na);
+  return {
+    total,
+    lines: entries.map(([reason, n]) => {
+      const r = REASONS[reason] || { label: reason.replaceAll("_", " "), means: "", usual: 1, check: "" };
+      const share = total ? n / total : 0;
+      return { reason, n, share, label: r.label, means: r.means, usual: share <= r.usual, usualMax: r.usual, check: r.check };
+    }),
+  };
+}
+
+function sharePct(x) {
+  return x < 0.01 && x > 0 ? "under 1 %" : `${Math.round(100 * x)} %`;
+}
+
 function renderRejected(p) {
   const box = $("#rejected");
-  const entries = Object.entries(p.rejected || {}).filter(([, n]) => n > 0);
-  if (!entries.length) {
+  const { total, lines } = rejectedLines(p.accepted_points, p.rejected);
+  if (!lines.length) {
     box.textContent = p.state === "idle" ? "–" : "none";
     return;
   }
-  entries.sort(([a, na], [b, nb]) => (a === "rate_limit") - (b === "rate_limit") || nb - na);
   box.replaceChildren(
+    el("div", { class: "small muted" }, `of ${count(total)} camera samples${ACTIVE.has(p.state) ? " so far" : ""} (each a pair of pupil positions):`),
     el(
       "ul",
-      { style: "margin:0;padding:0;list-style:none" },
-      entries.map(([r, n]) => el("li", { class: r === "rate_limit" ? "muted small" : "", "data-reason": r }, `${n} ${REASON_LABEL[r] || r.replaceAll("_", " ")}`)),
+      { style: "margin:0.2rem 0 0;padding:0;list-style:none" },
+      lines.map((l) => {
+        const verdict =
+          l.reason === "rate_limit"
+            ? null
+            : l.usual
+              ? el("span", { class: "badge badge-ok", "data-verdict": "usual" }, `usual (up to ${Math.round(100 * l.usualMax)} %)`)
+              : el("span", { class: "badge badge-pending", "data-verdict": "high" }, `more than usual (over ${Math.round(100 * l.usualMax)} %)`);
+        return el(
+          "li",
+          { class: l.reason === "rate_limit" ? "muted small" : "", "data-reason": l.reason, style: "margin-bottom:0.35rem" },
+          el("span", {}, el("strong", {}, count(l.n)), ` (${sharePct(l.share)}) ${l.label} `, verdict),
+          el("div", { class: "small muted" }, `${l.means.charAt(0).toUpperCase()}${l.means.slice(1)}.${l.usual ? "" : ` ${l.check}`}`),
+        );
+      }),
     ),
   );
 }
@@ -202,16 +290,19 @@ async function showResults(id) {
   try {
     cal = await api(`/calibrations/${id}`);
   } catch (err) {
-    shownCalibrationId = null;
+    if (shownCalibrationId === id) shownCalibrationId = null;
     showNotice(runMessage, "error", "The result could not be loaded.", err.message);
     return;
   }
+  // A new run started while the result loaded: it is not this page's result any more.
+  if (shownCalibrationId !== id) return;
   results.hidden = false;
   results.dataset.calibrationId = String(cal.id);
   const b = cal.baseline;
   metricsTable($("#table-split"), cal.split, b ? b.split : undefined, cal.method);
   metricsTable($("#table-validation"), cal.validation, b ? b.validation : undefined, cal.method);
-  $("#result-meta").textContent = `Calibration #${cal.id} · ${METHOD_LABEL[cal.method] || cal.method} · ${fmtDate(cal.created_at)} · ${cal.n_points} training points`;
+  $("#result-meta").textContent = `Calibration #${cal.id} · ${METHOD_LABEL[cal.method] || cal.method} · ${fmtDate(cal.created_at)}`;
+  $("#result-points").textContent = pointsText(cal);
   renderStatus(cal);
   advice(cal);
   const bust = `?v=${cal.id}`;
@@ -219,6 +310,35 @@ async function showResults(id) {
   $("#plot-hist").src = (cal.plots?.histogram || `/api/v1/calibrations/${cal.id}/plots/histogram.png`) + bust;
   lastParticipant = cal.participant_id;
   lastMethod = cal.method;
+}
+
+const plural = (n, one, many) => `${count(n)} ${n === 1 ? one : many}`;
+
+// Every count of points the page shows, and how each leads to the next: the progress's
+// "accepted" count, the fit's own selection, the outliers it removed, the 70/30 split.
+export function pointsText(cal) {
+  const c = cal.points;
+  if (!c) return `${count(cal.n_points)} points selected for the fit.`;
+  const parts = [];
+  const selected = plural(c.selected, "point", "points");
+  if (c.accepted_during_run === null || c.accepted_during_run === undefined) {
+    parts.push(`${selected} selected for the fit`);
+  } else if (c.accepted_during_run === c.selected) {
+    parts.push(`${plural(c.accepted_during_run, "point", "points")} accepted during the run, all of them selected for the fit`);
+  } else {
+    const lag = typeof cal.lag_s === "number" ? ` (${Math.round(1000 * cal.lag_s)} ms)` : "";
+    parts.push(
+      `${plural(c.accepted_during_run, "point", "points")} accepted during the run; ${count(c.selected)} selected for the fit, ` +
+        `re-checked with the marker's lag the fit measured${lag} and this recording's own limit for fast eye movements`,
+    );
+  }
+  if (c.fitted < c.selected) parts.push(`the model was fitted on a random ${count(c.fitted)} of them`);
+  parts.push(
+    c.outliers
+      ? `${count(c.used)} used after removing ${plural(c.outliers, "outlier", "outliers")} (far from where the pupils said the marker was)`
+      : `all ${count(c.used)} used, no outliers`,
+  );
+  return `Points: ${parts.join("; ")}. The 70/30 split trains on ${count(c.split_train)} and scores the other ${count(c.split_test)}.`;
 }
 
 function renderStatus(cal) {
@@ -237,30 +357,98 @@ function renderStatus(cal) {
   }
 }
 
+// The participant's newest calibration when nobody has decided on it yet, else null.
+async function pendingCalibration(participantId) {
+  const list = await api(`/participants/${participantId}/calibrations`);
+  const latest = list.reduce((a, c) => (a === null || c.id > a.id ? c : a), null);
+  return latest && latest.status === "pending" ? latest : null;
+}
+
+function hideConfirm() {
+  const box = $("#pending-confirm");
+  box.hidden = true;
+  box.replaceChildren();
+}
+
+// A result nobody has decided on is never buried under a new one (the server refuses):
+// ask whether to reject it and start, or to look at it first.
+function askToReplace(pending, participantId, m) {
+  const box = $("#pending-confirm");
+  const when = fmtDate(pending.created_at);
+  const error = typeof pending.validation_mean_cm === "number" ? `, ${fmt(pending.validation_mean_cm)} cm mean error on the still points` : "";
+  const yes = el("button", { type: "button", class: "btn btn-primary", id: "reject-and-start" }, "Reject it and start a new one");
+  const review = el("button", { type: "button", class: "btn", id: "review-pending" }, "Keep it and review it");
+  yes.addEventListener("click", async () => {
+    yes.disabled = true;
+    review.disabled = true;
+    try {
+      await act(() => api(`/calibrations/${pending.id}/reject`, { method: "POST" }));
+    } catch (err) {
+      yes.disabled = false;
+      review.disabled = false;
+      showNotice(setupError, "error", "The last calibration could not be rejected.", err.message);
+      return;
+    }
+    hideConfirm();
+    if (shownCalibrationId === pending.id) results.hidden = true;
+    await start(participantId, m);
+  });
+  review.addEventListener("click", async () => {
+    hideConfirm();
+    await showResults(pending.id);
+    results.scrollIntoView({ behavior: "smooth" });
+  });
+  box.replaceChildren(
+    el("p", { style: "margin:0" }, el("strong", {}, "The last calibration is awaiting review: reject it and start a new one?")),
+    el("p", { class: "small", style: "margin:0.3rem 0 0" }, `Calibration #${pending.id} (${when}${error}) has been neither accepted nor rejected. Rejecting it keeps it on record, marked rejected; it is never used for live control.`),
+    el("div", { class: "row acc-confirm" }, yes, review),
+  );
+  box.hidden = false;
+  yes.focus();
+}
+
 async function start(participantId, m) {
   showNotice(setupError, "", null, null);
+  hideConfirm();
   if (!participantId) {
     showNotice(setupError, "error", "Choose a participant first.", "Pick one in the list above, or create one on the Participants page.");
     select.focus();
     return;
   }
   startBtn.disabled = true;
-  try {
-    const p = await api("/calibration/session", { method: "POST", body: { participant_id: Number(participantId), method: m } });
-    results.hidden = true;
-    shownCalibrationId = null;
-    renderProgress(p);
-  } catch (err) {
-    startBtn.disabled = false;
-    showNotice(setupError, "error", "The calibration could not start.", err.message);
+  let failure;
+  await act(async () => {
+    try {
+      const p = await api("/calibration/session", { method: "POST", body: { participant_id: Number(participantId), method: m } });
+      results.hidden = true;
+      shownCalibrationId = null;
+      renderProgress(p);
+    } catch (err) {
+      failure = err;
+    }
+  });
+  if (!failure) return;
+  startBtn.disabled = false;
+  if (failure.status === 409) {
+    let pending = null;
+    try {
+      pending = await pendingCalibration(participantId);
+    } catch {
+      pending = null;
+    }
+    if (pending) {
+      askToReplace(pending, participantId, m);
+      return;
+    }
   }
+  showNotice(setupError, "error", "The calibration could not start.", failure.message);
 }
 
 startBtn.addEventListener("click", () => start(select.value, method()));
 
 cancelBtn.addEventListener("click", async () => {
   try {
-    renderProgress(await api("/calibration/session/cancel", { method: "POST" }));
+    renderProgress(await act(() => api("/calibration/session/cancel", { method: "POST" })));
   } catch (err) {
     showNotice(setupError, "error", "The calibration could not be cancelled.", err.message);
   }
@@ -292,7 +480,7 @@ redoBtn.addEventListener("click", async () => {
   try {
     if (id) {
       const cal = await api(`/calibrations/${id}`);
-      if (cal.status === "pending") await api(`/calibrations/${id}/reject`, { method: "POST" });
+      if (cal.status === "pending") await act(() => api(`/calibrations/${id}/reject`, { method: "POST" }));
     }
   } catch (err) {
     showNotice($("#result-advice"), "error", "The calibration could not be rejected.", err.message);
@@ -307,10 +495,50 @@ redoBtn.addEventListener("click", async () => {
   await start(pid, m);
 });
 
-await loadParticipants();
-poll(async () => {
+// "about 3 min 15 s": rounded to 5 s, never to zero.
+export function aboutDuration(s) {
+  const r = Math.max(5, Math.round(s / 5) * 5);
+  const m = Math.floor(r / 60);
+  const sec = r % 60;
+  return m ? `about ${m} min${sec ? ` ${sec} s` : ""}` : `about ${sec} s`;
+}
+
+function spell(s) {
+  const r = Math.round(s);
+  const m = Math.floor(r / 60);
+  const sec = r % 60;
+  return m ? `${m} min${sec ? ` ${sec} s` : ""}` : `${sec} s`;
+}
+
+async function loadPlan() {
+  let plan;
   try {
-    renderProgress(await api("/calibration/session"));
+    plan = await api("/calibration/plan");
+  } catch {
+    return; // the page works without it; the progress shows the time left once started
+  }
+  const phases = [`a ${spell(plan.countdown_s)} countdown`, `${spell(plan.path_s)} following the moving marker`];
+  if (plan.validation_points) phases.push(`${plural(plan.validation_points, "still point", "still points")} (${spell(plan.validation_s)} with the moves between them)`);
+  phases.push(`${aboutDuration(plan.fitting_s)} of fitting`);
+  const box = $("#duration");
+  box.dataset.totalS = String(plan.total_s);
+  box.replaceChildren(
+    "With the current settings a calibration takes ",
+    el("strong", { id: "duration-total" }, aboutDuration(plan.total_s)),
+    `: ${phases.join(", ")}.`,
+    plan.time_scale && plan.time_scale !== 1 ? ` The simulation runs ${plan.time_scale}× faster than real time; these are real minutes and seconds, the progress below counts simulated ones.` : "",
+  );
+  box.hidden = false;
+}
+
+await loadParticipants();
+loadPlan();
+poll(async () => {
+  if (acting) return;
+  const seq = actionSeq;
+  try {
+    const p = await api("/calibration/session");
+    if (seq === actionSeq && !acting) renderProgress(p);
   } catch (err) {
     showNotice(runMessage, "error", "Progress is not available.", err.message);
   }

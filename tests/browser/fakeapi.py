@@ -33,6 +33,18 @@ METRICS_GP = {
     "n_over_4cm_outside_95": 2,
     "n_points": 290,
 }
+ACTIVE = frozenset({"preparing", "trajectory", "validation", "fitting"})
+# What the real console computes from its settings (GET /api/v1/calibration/plan).
+PLAN = {
+    "countdown_s": 3.0,
+    "path_s": 120.1,
+    "validation_points": 9,
+    "validation_hold_s": 2.0,
+    "validation_s": 61.5,
+    "fitting_s": 10.0,
+    "total_s": 194.6,
+    "time_scale": 1.0,
+}
 METRICS_POLY = {**METRICS_GP, "mae_cm": [1.2, 1.6, 1.4], "euclid_mean_cm": 2.5, "n_over_4cm_outside_95": None}
 
 
@@ -88,6 +100,7 @@ class FakeWorld:
         self.lock = threading.Lock()
         self.participants: list[dict[str, Any]] = []
         self.calibrations: list[dict[str, Any]] = []
+        self.accepted_during_run: dict[int, int] = {}  # the report's count, by calibration id
         self.session: dict[str, Any] | None = None
         self.calibration_s = calibration_s
         self.control: dict[str, Any] = {
@@ -159,6 +172,7 @@ class FakeWorld:
             )
         else:
             cid = len(self.calibrations) + 1
+            self.accepted_during_run[cid] = int(traj * 60)
             self.calibrations.append(
                 {
                     "id": cid, "participant_id": s["participant_id"], "method": s["method"], "status": "pending",
@@ -252,19 +266,29 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
 
     @app.get(api + "/participants/{pid}/calibrations")
     def participant_calibrations(pid: int) -> list[dict[str, Any]]:
-        return [c for c in world.calibrations if c["participant_id"] == pid]
+        # Newest first, as the real store lists them.
+        return [c for c in reversed(world.calibrations) if c["participant_id"] == pid]
+
+    @app.get(api + "/calibration/plan")
+    def plan() -> dict[str, Any]:
+        return dict(PLAN)
 
     @app.post(api + "/calibration/session")
     def start(body: StartIn) -> dict[str, Any]:
         with world.lock:
-            if world.session and world.progress()["state"] in (
-                "preparing",
-                "trajectory",
-                "validation",
-                "fitting",
-            ):
+            if world.session and world.progress()["state"] in ACTIVE:
                 raise HTTPException(
                     409, "a calibration is already running: wait for it to finish or cancel it"
+                )
+            # As the real console: a result nobody has decided on is not buried under a new one.
+            mine = [c for c in world.calibrations if c["participant_id"] == body.participant_id]
+            if mine and mine[-1]["status"] == "pending":
+                code = next(p["code"] for p in world.participants if p["id"] == body.participant_id)
+                cid = mine[-1]["id"]
+                raise HTTPException(
+                    409,
+                    f"calibration #{cid} of participant {code} is still awaiting review: accept or reject it "
+                    f"first (Calibration page, or POST /api/v1/calibrations/{cid}/reject), then start a new one",
                 )
             world.session = {
                 **world.progress(),
@@ -292,10 +316,14 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
     @app.post(api + "/calibration/session/cancel")
     def cancel() -> dict[str, Any]:
         with world.lock:
-            if world.session is None:
+            # As the real console: only a running calibration can be cancelled (one that has
+            # finished meanwhile has stored its result).
+            state = world.progress()["state"] if world.session is not None else "idle"
+            if state not in ACTIVE:
                 raise HTTPException(409, "no calibration is running")
             world.session.update(world.progress())
-            world.session.update(state="cancelled", message="cancelled by the operator")
+            if state != "fitting":  # the fit, once begun, finishes
+                world.session.update(state="cancelled", message="cancelled by the operator")
             out = world.progress()
         out.pop("t0", None)
         out.pop("fail", None)
@@ -315,6 +343,11 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
             "split": METRICS_GP,
             "validation": {**METRICS_GP, "euclid_mean_cm": 2.1, "n_points": 3},
             "baseline": {"split": METRICS_POLY, "validation": {**METRICS_POLY, "n_points": 3}},
+            "lag_s": 0.05,
+            "points": {
+                "accepted_during_run": world.accepted_during_run[cid], "selected": c["n_points"], "fitted": c["n_points"],
+                "outliers": 2, "used": c["n_points"] - 2, "split_train": 203, "split_test": 87,
+            },  # fmt: skip
             "plots": {
                 "true_vs_predicted": f"{api}/calibrations/{cid}/plots/true_vs_predicted.png",
                 "histogram": f"{api}/calibrations/{cid}/plots/histogram.png",

@@ -156,6 +156,15 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
         assert any("Polynomial" in h for h in headers), headers
         assert page.locator(f"{table} tbody tr").count() >= 6
         assert re.search(r"\d", page.locator(f'{table} tr[data-metric="euclid"]').inner_text())
+    # Issue 13: the GP gives a 95 % interval on the still points as on the path ...
+    for table in ("#table-split", "#table-validation"):
+        gp_cell = page.locator(f'{table} tr[data-metric="outside95"] td').nth(1).inner_text()
+        assert re.fullmatch(r"\d+ of \d+", gp_cell), f"{table}: {gp_cell!r}"
+    # ... and the result's counts of points start from the count the progress showed.
+    accepted = re.sub(r"\D", "", page.locator("#accepted").inner_text())
+    counts = page.locator("#result-points").inner_text()
+    assert re.sub(r"\D", "", counts.split(" points accepted during the run")[0]) == accepted, (accepted, counts)
+    assert "used" in counts and "70/30 split trains on" in counts, counts
     for img in ("#plot-tvp", "#plot-hist"):
         page.wait_for_function(
             f"() => document.querySelector('{img}').complete && document.querySelector('{img}').naturalWidth > 0",

@@ -108,11 +108,28 @@ def test_a_failed_calibration_says_what_to_do_next(fake_console: str, page: Any,
     flow.shot(page, artifacts, "fake_09_calibration_failed")
 
 
-def test_cancel_then_redo_runs_a_new_calibration(fake_console: str, page: Any) -> None:
+def _badges(page: Any, base: str, code: str) -> list[str]:
+    """The statuses of the participant's calibrations on the Participants page."""
+    page.goto(base + "/participants", wait_until="domcontentloaded")
+    row = page.locator(f'#participants tr[data-participant="{code}"]')
+    row.locator("[data-calibration] .badge").first.wait_for(timeout=15_000)
+    return [
+        b.get_attribute("class").split("badge-")[-1] for b in row.locator("[data-calibration] .badge").all()
+    ]
+
+
+def test_cancel_then_redo_runs_a_new_calibration(fake_app: tuple[str, Any], fake_console: str, page: Any) -> None:
+    world = fake_app[1].state.world
     _new_participant(page, fake_console, "P03")
-    page.get_by_role("button", name="Start calibration").click()
-    page.get_by_role("button", name="Cancel").click()
-    page.locator("#run-message .notice-warn").wait_for(timeout=15_000)
+    # The first run stays in its countdown until cancelled: a cancel that came after the end
+    # (a slow machine) would find nothing to cancel, and the test would test the machine.
+    world.calibration_s = 3600.0
+    try:
+        page.get_by_role("button", name="Start calibration").click()
+        page.get_by_role("button", name="Cancel").click()
+        page.locator("#run-message .notice-warn").wait_for(timeout=15_000)
+    finally:
+        world.calibration_s = 10.0
     page.get_by_role("button", name="Start calibration").click()
     page.locator("#results").wait_for(state="visible", timeout=60_000)
     first = page.locator("#results").get_attribute("data-calibration-id")
@@ -122,7 +139,53 @@ def test_cancel_then_redo_runs_a_new_calibration(fake_console: str, page: Any) -
         f"() => !document.querySelector('#results').hidden && document.querySelector('#results').dataset.calibrationId !== '{first}'",
         timeout=60_000,
     )
-    page.goto(fake_console + "/participants", wait_until="domcontentloaded")
-    row = page.locator('#participants tr[data-participant="P03"]')
-    row.locator(".badge-rejected").wait_for(timeout=15_000)
-    assert row.locator(".badge-pending").count() == 1
+    assert page.locator("#results").get_attribute("data-calibration-id") != first
+    assert sorted(_badges(page, fake_console, "P03")) == ["pending", "rejected"]
+    assert page.js_errors == [], page.js_errors
+
+
+def test_a_result_awaiting_review_is_not_buried_by_a_new_start(fake_console: str, page: Any) -> None:
+    _new_participant(page, fake_console, "P04")
+    start = page.get_by_role("button", name="Start calibration")
+    start.click()
+    page.locator("#results").wait_for(state="visible", timeout=60_000)
+    first = page.locator("#results").get_attribute("data-calibration-id")
+    assert page.locator("#result-status .badge-pending").count() == 1
+
+    # Start again without deciding: the page asks instead of starting.
+    start.click()
+    confirm = page.get_by_role("alertdialog")
+    confirm.wait_for(timeout=15_000)
+    assert "The last calibration is awaiting review: reject it and start a new one?" in confirm.inner_text()
+    assert f"#{first}" in confirm.inner_text()
+    # "Keep it": nothing starts, nothing is rejected, its result stays on the page.
+    page.get_by_role("button", name="Keep it and review it").click()
+    confirm.wait_for(state="hidden", timeout=15_000)
+    assert page.locator("#results").get_attribute("data-calibration-id") == first
+    assert page.locator("#phase").inner_text() == "Finished"
+
+    # Asked again, "Reject it and start": the old one is rejected explicitly, then a new run starts.
+    start.click()
+    confirm.wait_for(timeout=15_000)
+    page.get_by_role("button", name="Reject it and start a new one").click()
+    page.wait_for_function("() => document.querySelector('#results').hidden", timeout=15_000)
+    page.wait_for_function(
+        f"() => !document.querySelector('#results').hidden && document.querySelector('#results').dataset.calibrationId !== '{first}'",
+        timeout=60_000,
+    )
+    assert sorted(_badges(page, fake_console, "P04")) == ["pending", "rejected"]
+    assert page.js_errors == [], page.js_errors
+
+
+def test_the_fake_refuses_a_start_over_a_pending_result_as_the_console_does(fake_app: tuple[str, Any]) -> None:
+    from fastapi.testclient import TestClient
+
+    world = fake_app[1].state.world
+    client = TestClient(fake_app[1])
+    pid = client.post("/api/v1/participants", json={"code": "P05"}).json()["id"]
+    with world.lock:
+        world.calibrations.append({"id": len(world.calibrations) + 1, "participant_id": pid, "status": "pending"})
+        cid = world.calibrations[-1]["id"]
+    r = client.post("/api/v1/calibration/session", json={"participant_id": pid})
+    assert r.status_code == 409
+    assert f"calibration #{cid} of participant P05 is still awaiting review" in r.json()["detail"]
