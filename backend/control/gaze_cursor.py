@@ -205,6 +205,8 @@ class GazeCursor:
         if busy:
             self._log(ControlEvent(t, "inhibited", "fixation ignored: the arm is still moving"))
             return None
+        estimate_cm = point.xyz_cm
+        point = self._onto_volume(point)
         verdict = self.supervisor.check_move(MoveTo(t, point.xyz_cm, point.sd_cm))
         if not isinstance(verdict, Approved):
             self._refuse(t, verdict)
@@ -223,8 +225,16 @@ class GazeCursor:
         cmd = IssuedCommand(t, "move", sent.xyz_cm, None)
         self._last_command = cmd
         p = sent.xyz_cm
+        edge = estimate_cm.distance_to(point.xyz_cm)
+        note = (
+            f"; the estimate was {edge:.1f} cm outside the work volume, within its uncertainty"
+            if edge > 0
+            else ""
+        )
         self._log(
-            ControlEvent(t, "move", f"to ({p.x:.1f}, {p.y:.1f}, {p.z:.1f}) cm, sd {point.sd_norm_cm:.2f} cm")
+            ControlEvent(
+                t, "move", f"to ({p.x:.1f}, {p.y:.1f}, {p.z:.1f}) cm, sd {point.sd_norm_cm:.2f} cm{note}"
+            )
         )
         return cmd
 
@@ -304,6 +314,22 @@ class GazeCursor:
             scatter2 = sum((v - mean) ** 2 for v in values) / (n - 1)
             out.append(math.sqrt(point.sd_cm[axis] ** 2 + scatter2))
         return Vec3(*out)
+
+    def _onto_volume(self, point: GazePoint) -> GazePoint:
+        """An estimate just outside the work volume whose own uncertainty reaches into it is taken
+        at the volume's nearest point. Objects rest on the table, at the volume's floor, and the
+        estimate's depth error puts their fixations a few millimetres below it as often as above:
+        the nearest inside point is then a place the participant may well have looked at. One
+        whose uncertainty does not reach the volume is left as it is, and refused."""
+        volume = self.supervisor.volume
+        if volume.contains(point.xyz_cm) or not all(math.isfinite(v) for v in point.xyz_cm):
+            return point
+        nearest = volume.clamp(point.xyz_cm)
+        if within_uncertainty(
+            point.xyz_cm, point.sd_cm, nearest, Vec3(0.0, 0.0, 0.0), self.same_target_radius
+        ):
+            return GazePoint(point.t_s, nearest, point.sd_cm)
+        return point
 
     def _is_current_target(self, point: GazePoint) -> bool:
         """Whether ``point`` is the last target (on the way there or arrived), or where the arm is,

@@ -2,7 +2,8 @@
 
 Rules (each refusal carries a reason a clinician can act on):
 - targets outside the work volume are refused, not clamped: a clamped target is a
-  place the participant did not look at;
+  place the participant did not look at (the gaze cursor moves an estimate onto the
+  volume's edge only when the estimate's own uncertainty reaches into the volume);
 - targets whose GP predictive sd exceeds ``max_sd_cm`` are refused (paper 000 sec. IV:
   outliers coincide with the GP's uncertainty, which is what makes it safe to use);
 - speed is capped at ``max_speed_cm_s``;

@@ -207,3 +207,39 @@ def test_a_refusal_is_logged_once_then_counted_until_the_reason_changes(rig) -> 
     kinds = [e.kind for e in events]
     assert kinds.index("move") > kinds.index("refused")
     assert cursor.snapshot().refusal_count == 0
+
+
+class _OffsetEstimate:
+    """The exact calibration, off by a fixed ``offset_cm``, with a stated predictive sd."""
+
+    def __init__(self, inner: PolynomialCalibration, sd_cm: float, offset_cm: Vec3) -> None:
+        self.inner, self.sd, self.offset = inner, Vec3(sd_cm, sd_cm, sd_cm), offset_cm
+
+    def predict_one(self, sample):  # type: ignore[no-untyped-def]
+        p = self.inner.predict_one(sample)
+        if p is None:
+            return None
+        return type(p)(p.t_s, Vec3(*(a + b for a, b in zip(p.xyz_cm, self.offset, strict=True))), self.sd)
+
+
+@pytest.mark.parametrize(("sd_cm", "below_cm", "moved"), [(0.6, 1.2, True), (0.1, 6.0, False)])
+def test_an_object_on_the_table_seen_just_below_the_volume_is_reached_within_the_sd(
+    rig, sd_cm: float, below_cm: float, moved: bool
+) -> None:  # type: ignore[no-untyped-def]
+    """Issue 13: an object resting on the table, 1.5 cm up, estimated at z = 0.3 cm (below the
+    volume's 1 cm floor) could never be reached. Within the estimate's uncertainty, the nearest
+    point of the volume is taken; a confident estimate far below the table is still refused."""
+    world, cursor, _sup, arm, run = rig
+    cursor.mapper = _OffsetEstimate(cursor.mapper, sd_cm=sd_cm, offset_cm=Vec3(0.0, 0.0, -below_cm))
+    world.attend(Vec3(-8.0, 30.0, 1.5))
+    moves = [c for c in _fixate_with_blinks(world, run, 3.0) if c.kind == "move"]
+    if moved:
+        assert moves and moves[0].xyz_cm is not None
+        assert moves[0].xyz_cm.z == pytest.approx(DEFAULT_WORK_VOLUME.min_cm.z)
+        assert "outside the work volume, within its uncertainty" in cursor.snapshot().events[
+            -1
+        ].detail or any("within its uncertainty" in e.detail for e in cursor.snapshot().events)
+    else:
+        assert moves == []
+        snap = cursor.snapshot()
+        assert snap.last_refusal is not None and "outside the work volume" in snap.last_refusal.detail
