@@ -320,10 +320,13 @@ class GazeCursor:
         at the volume's nearest point. Objects rest on the table, at the volume's floor, and the
         estimate's depth error puts their fixations a few millimetres below it as often as above:
         the nearest inside point is then a place the participant may well have looked at. One
-        whose uncertainty does not reach the volume is left as it is, and refused."""
+        whose uncertainty does not reach the volume, or is above the sd gate, is left as it is
+        and refused."""
         volume = self.supervisor.volume
         if volume.contains(point.xyz_cm) or not all(math.isfinite(v) for v in point.xyz_cm):
             return point
+        if not point.sd_norm_cm <= self.supervisor.max_sd_cm:
+            return point  # too uncertain to be moved anywhere: refused as outside, as it is
         nearest = volume.clamp(point.xyz_cm)
         if within_uncertainty(
             point.xyz_cm, point.sd_cm, nearest, Vec3(0.0, 0.0, 0.0), self.same_target_radius

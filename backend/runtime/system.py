@@ -354,6 +354,10 @@ class VergenceSystem:
                 raise ConflictError("a calibration is running: finish or cancel it before live control")
             self.stop_control()
             self.supervisor.reset_watchdog()
+            # Pressing Start is the deliberate resume of a stopped arm (Stop, the end of a
+            # calibration); it sets no goal, so the arm holds until a fixation qualifies.
+            if self.arm.state().stopped:
+                self.arm.resume()
             cursor = GazeCursor(
                 model,
                 self.supervisor,

@@ -383,14 +383,14 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
         if c["running"] and world.attending:
             obj = next(o for o in world.objects if o["name"] == world.attending)
             gaze = {"t_s": world.now(), "xyz_cm": obj["xyz_cm"], "sd_cm": [0.5, 0.9, 1.2]}
+        phase = "stopped" if not c["running"] else "waiting" if world.last_command is None else "at_target"
         return {
             **c,
             "gaze": gaze,
             "fixation_progress": 1.0 if gaze else 0.0,
+            "phase": phase,
             "last_command": world.last_command,
-            "last_refusal": None
-            if not c["estopped"]
-            else {"reason": "emergency stop is active", "t_s": world.now()},
+            "last_refusal": None,
             "arm": {
                 "ee_xyz_cm": world.ee,
                 "gripper": "closed" if world.gripper_closed else "open",
@@ -405,6 +405,8 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
 
     @app.post(api + "/control/start")
     def control_start(body: ControlIn) -> dict[str, Any]:
+        if world.control["estopped"]:
+            raise HTTPException(409, "the emergency stop is active: reset it when it is safe, then start live control")
         p = next((p for p in world.participants if p["id"] == body.participant_id), None)
         if p is None or p["accepted_calibration_id"] is None:
             raise HTTPException(
@@ -414,6 +416,7 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
         world.control.update(
             running=True, participant_id=p["id"], calibration_id=p["accepted_calibration_id"]
         )
+        world.last_command = None  # a new start waits for a fixation
         event("start", f"live control for {p['code']}")
         return state()
 
@@ -425,7 +428,8 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
 
     @app.post(api + "/control/estop")
     def estop() -> dict[str, Any]:
-        world.control.update(estopped=True)
+        # As the real console: the stop ends live control, so that its reset starts nothing.
+        world.control.update(estopped=True, running=False, participant_id=None, calibration_id=None)
         event("estop", "emergency stop")
         return state()
 

@@ -201,14 +201,17 @@ def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | Non
         "() => document.querySelector('#last-command').textContent.includes('Move')", timeout=timeout_ms
     )
     shot(page, artifacts, f"{prefix}07_live_control")
+    # A wink closes the gripper, and the event log says so.
+    page.get_by_role("button", name="Wink right eye").click()
+    page.wait_for_function("() => document.querySelector('#events .k-gripper') !== null", timeout=timeout_ms)
     # The emergency stop by keyboard (Space) takes effect, then by the button.
     page.keyboard.press("Space")
     page.locator("#state-banner.state-estop").wait_for(timeout=15_000)
     assert page.get_by_role("button", name="Reset emergency stop").is_enabled()
     shot(page, artifacts, f"{prefix}08_emergency_stop")
     page.get_by_role("button", name="Reset emergency stop").click()
-    page.wait_for_function(
-        "() => !document.querySelector('#state-banner').classList.contains('state-estop')", timeout=15_000
-    )
+    # The reset starts nothing: live control is stopped until someone presses Start.
+    page.locator("#state-banner.state-idle").wait_for(timeout=15_000)
+    assert page.get_by_role("button", name="Start live control").is_enabled()
     page.get_by_role("button", name=re.compile("EMERGENCY STOP")).click()
     page.locator("#state-banner.state-estop").wait_for(timeout=15_000)
