@@ -20,8 +20,7 @@ def calibration_plan(system: SystemDep) -> CalibrationPlanOut:
 
 
 @router.post("/calibration/session", response_model=ProgressOut)
-def start_session(body: CalibrationStartIn, system: SystemDep, store: StoreDep) -> ProgressOut:
-    store.active_participant(body.participant_id)  # an archived participant gets nothing new
+def start_session(body: CalibrationStartIn, system: SystemDep) -> ProgressOut:
     return ProgressOut.of(system.start_calibration(body.participant_id, body.method))
 
 

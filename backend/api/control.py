@@ -2,15 +2,14 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from backend.api.deps import StoreDep, SystemDep
+from backend.api.deps import SystemDep
 from backend.api.schemas import ControlStartIn, ControlStateOut
 
 router = APIRouter(tags=["control"])
 
 
 @router.post("/control/start", response_model=ControlStateOut)
-def start(body: ControlStartIn, system: SystemDep, store: StoreDep) -> ControlStateOut:
-    store.active_participant(body.participant_id)  # an archived participant gets nothing new
+def start(body: ControlStartIn, system: SystemDep) -> ControlStateOut:
     return ControlStateOut.of(system.start_control(body.participant_id))
 
 

@@ -288,7 +288,7 @@ class VergenceSystem:
 
     # -- calibration --------------------------------------------------------------------
     def start_calibration(self, participant_id: int, method: str) -> CalibrationProgress:
-        participant = self.store.get_participant(participant_id)
+        participant = self.store.active_participant(participant_id)  # not an archived one
         self.require_connected("gaze", "arm")
         with self._lock:
             if self._calibration is not None and self._calibration.active:
@@ -345,6 +345,7 @@ class VergenceSystem:
         """Start live control, waiting: nothing moves until the participant fixates a new target."""
         if self.supervisor.estopped:
             raise ConflictError("the emergency stop is active: reset it when it is safe, then start live control")
+        self.store.active_participant(participant_id)  # an archived participant gets nothing new
         record = self.store.accepted_calibration(participant_id)
         self.require_connected("gaze", "arm")
         model = load_model(self.store.calibration_model(record.id))
