@@ -183,6 +183,20 @@ def accept_calibration(page: Any, artifacts: Path, prefix: str) -> None:
     page.wait_for_url(re.compile(r".*/control\?participant_id=\d+"))
 
 
+def wink_until_gripper_logged(page: Any, tries: int = 3) -> None:
+    """Wink, as a participant would, until the log shows the gripper's action. A spontaneous
+    blink already under way when the wink starts makes it a blink (both eyes shut), and a
+    participant then winks again: up to ``tries`` winks."""
+    for _ in range(tries):
+        page.get_by_role("button", name="Wink right eye").click()
+        try:
+            page.wait_for_function("() => document.querySelector('#events .k-gripper') !== null", timeout=10_000)
+            return
+        except Exception:  # Playwright's TimeoutError: wink again
+            continue
+    raise AssertionError(f"{tries} winks, and no gripper action in the event log")
+
+
 def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | None, timeout_ms: float) -> None:
     page.get_by_role("button", name="Start live control").click()
     page.locator("#state-banner.state-running").wait_for(timeout=30_000)
@@ -202,8 +216,7 @@ def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | Non
     )
     shot(page, artifacts, f"{prefix}07_live_control")
     # A wink closes the gripper, and the event log says so.
-    page.get_by_role("button", name="Wink right eye").click()
-    page.wait_for_function("() => document.querySelector('#events .k-gripper') !== null", timeout=timeout_ms)
+    wink_until_gripper_logged(page)
     # The emergency stop by keyboard (Space) takes effect, then by the button.
     page.keyboard.press("Space")
     page.locator("#state-banner.state-estop").wait_for(timeout=15_000)

@@ -93,8 +93,7 @@ def test_start_waits_one_object_one_move_refusals_counted_and_reset_starts_nothi
     assert 1 <= len(moves) <= 2, f"a restless arm: {moves}"
 
     # 7. A wink closes the gripper, and the log says so.
-    page.get_by_role("button", name="Wink right").click()
-    page.wait_for_function("() => document.querySelector('#events .k-gripper') !== null", timeout=30_000)
+    flow.wink_until_gripper_logged(page)
     assert any("close" in e for e in _events(page, "gripper"))
 
     # 4. Looking away: refused once, then counted, not a line every half second.
