@@ -12,6 +12,7 @@ Samples are stamped on arrival: the marker stream can be given a transport laten
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import deque
 from typing import Literal
@@ -47,6 +48,10 @@ class SimWorld:
         self.marker_latency_s = marker_latency_s
         self._camera_period_s = 1.0 / participant.camera_rate_hz
         self._marker_period_s = 1.0 / marker_rate_hz
+        # Simulated time is counted in whole physics steps from here, never summed: a float sum
+        # drifts off the step grid and ``advance_to`` then stalls a step short of its target.
+        self._t0_s = self.clock.now()
+        self._steps = 0
         self._next_frame_s = self.clock.now()
         self._next_marker_s = self.clock.now()
         self._gaze_out: deque[BinocularSample] = deque(maxlen=100_000)
@@ -158,9 +163,11 @@ class SimWorld:
     def advance_to(self, t_s: float) -> None:
         with self.lock:
             dt = self.arm.timestep_s
-            now = self.clock.now()
-            while now + dt <= t_s + 1e-12:
-                now += dt
+            # The steps that end at or before t_s (a millionth of a step of slack for rounding).
+            target_steps = math.floor((t_s - self._t0_s) / dt + 1e-6)
+            while self._steps < target_steps:
+                self._steps += 1
+                now = self._t0_s + self._steps * dt
                 self.arm.advance(dt)
                 self.clock.advance_to(now)
                 while self._next_frame_s <= now + 1e-12:

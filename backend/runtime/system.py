@@ -236,8 +236,10 @@ class VergenceSystem:
         if self.sim is None:
             raise ConflictError("step_sim needs the simulated backend")
         end = self.sim.clock.now() + duration_s
-        while self.sim.clock.now() < end - 1e-9:
-            self.sim.advance_to(min(end, self.sim.clock.now() + dt_s))
+        while (before := self.sim.clock.now()) < end - 1e-9:
+            self.sim.advance_to(min(end, before + dt_s))
+            if self.sim.clock.now() == before:
+                break  # less than one physics step is left: the world moves in whole steps
             self.tick_gaze()
             self.tick_marker()
             self.tick_control()

@@ -238,6 +238,7 @@ class EyeWorld:
         self._target_phase = walk_rng.uniform(0.0, 2.0 * math.pi, 4)
         self._t0 = self.clock.now()
         self._t = self._t0  # simulated time of data.time, on the clock
+        self._steps = 0  # physics steps since _t0: _t = _t0 + steps * dt, never a drifting sum
         self._phi = 0.0  # the robot's unwrapped angle around the course [rad]
         self._eye_goal = np.zeros(3)
         self._eye_sp = np.zeros(3)
@@ -461,13 +462,14 @@ class EyeWorld:
         """Step the world to simulated time ``t_s`` (whole physics steps; never backwards)."""
         with self.lock:
             dt = self.timestep_s
-            while self._t + dt <= t_s + 1e-9:
+            while self._steps < math.floor((t_s - self._t0) / dt + 1e-6):
                 self._drive(self._t)
                 self._place_target(self._t)
                 self._servo()
                 mujoco.mj_step(self.model, self.data)
                 t_obs = self._t
-                self._t += dt
+                self._steps += 1
+                self._t = self._t0 + self._steps * dt
                 self.clock.advance_to(self._t)
                 if not np.isfinite(self.data.qacc).all():
                     raise DeviceError(
