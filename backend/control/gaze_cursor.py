@@ -200,13 +200,15 @@ class GazeCursor:
             return None
         point = GazePoint(point.t_s, point.xyz_cm, self._fixation_sd(point, fixation.t_start_s))
         busy = self._busy(t)
+        estimate_cm = point.xyz_cm
+        # Judged where it would send the arm, as the last target was: an estimate just below the
+        # table and the target snapped onto it are one place, not 1-2 cm apart.
+        point = self._onto_volume(point)
         if self._is_current_target(point):
             return None  # the same target, seen again within its uncertainty: not a new command
         if busy:
             self._log(ControlEvent(t, "inhibited", "fixation ignored: the arm is still moving"))
             return None
-        estimate_cm = point.xyz_cm
-        point = self._onto_volume(point)
         verdict = self.supervisor.check_move(MoveTo(t, point.xyz_cm, point.sd_cm))
         if not isinstance(verdict, Approved):
             self._refuse(t, verdict)
@@ -387,10 +389,19 @@ class GazeCursor:
             self._goal_cm = None
             return False
         if t_s > self._goal_deadline_s:
-            # Blocked (an obstacle, a joint limit): give the participant their control back.
-            self._log(ControlEvent(t_s, "arrived", "target not reached in time; ready for a new one"))
+            # Blocked (the fixated object itself, an obstacle, a joint limit): give the participant
+            # their control back. The target stays the current one: fixating it again would only
+            # push the arm into the same block, so only a new target moves it.
+            short_cm = state.ee_xyz_cm.distance_to(self._goal_cm)
+            self._log(
+                ControlEvent(
+                    t_s,
+                    "arrived",
+                    f"stopped {short_cm:.1f} cm short of the target (blocked, e.g. by the object itself); "
+                    "look at a new target to move again",
+                )
+            )
             self._goal_cm = None
-            self._target = None
             return False
         return True
 

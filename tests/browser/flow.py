@@ -197,6 +197,20 @@ def wink_until_gripper_logged(page: Any, tries: int = 3) -> None:
     raise AssertionError(f"{tries} winks, and no gripper action in the event log")
 
 
+def wait_for_move(page: Any, timeout_ms: float) -> None:
+    """Wait for the control page's last command to be a move; if none comes, fail with what the
+    operator would read instead: the banner, the last refusal and the event log."""
+    try:
+        page.wait_for_function(
+            "() => document.querySelector('#last-command').textContent.includes('Move')", timeout=timeout_ms
+        )
+    except Exception as exc:  # Playwright's TimeoutError
+        seen = {
+            sel: page.locator(sel).inner_text() for sel in ("#state-banner", "#gaze", "#last-refusal", "#events")
+        }
+        raise AssertionError(f"no move in {timeout_ms / 1000:.0f} s; the page showed {seen}") from exc
+
+
 def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | None, timeout_ms: float) -> None:
     page.get_by_role("button", name="Start live control").click()
     page.locator("#state-banner.state-running").wait_for(timeout=30_000)
@@ -211,9 +225,7 @@ def live_control(page: Any, artifacts: Path, prefix: str, object_name: str | Non
     page.wait_for_function(
         "() => /\\(-?\\d/.test(document.querySelector('#gaze').textContent)", timeout=timeout_ms
     )
-    page.wait_for_function(
-        "() => document.querySelector('#last-command').textContent.includes('Move')", timeout=timeout_ms
-    )
+    wait_for_move(page, timeout_ms)
     shot(page, artifacts, f"{prefix}07_live_control")
     # A wink closes the gripper, and the event log says so.
     wink_until_gripper_logged(page)

@@ -40,6 +40,17 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Any]
         yield s.url, app
 
 
+@pytest.fixture(autouse=True)
+def _control_stopped_after(served: tuple[str, Any]) -> Iterator[None]:
+    """Each test leaves live control stopped and no stop latched, pass or fail, so that one
+    failure does not turn the next test's calibration into a 409."""
+    yield
+    base, _app = served
+    api_request(base, "/control/stop", {})
+    if api_request(base, "/control/state")["estopped"]:
+        api_request(base, "/control/estop/reset", {})
+
+
 def _calibrated_participant(base: str, code: str) -> int:
     pid = api_request(base, "/participants", {"code": code})["id"]
     api_request(base, "/calibration/session", {"participant_id": pid, "method": "gp"})
@@ -85,9 +96,7 @@ def test_start_waits_one_object_one_move_refusals_counted_and_reset_starts_nothi
 
     # 3. One object: one move, then the arm holds while the estimate wanders around it.
     page.get_by_role("button", name="Look at red cube").click()
-    page.wait_for_function(
-        "() => document.querySelector('#last-command').textContent.includes('Move')", timeout=60_000
-    )
+    flow.wait_for_move(page, 60_000)
     time.sleep(20.0 / TIME_SCALE)
     moves = _events(page, "move")
     assert 1 <= len(moves) <= 2, f"a restless arm: {moves}"

@@ -243,3 +243,22 @@ def test_an_object_on_the_table_seen_just_below_the_volume_is_reached_within_the
         assert moves == []
         snap = cursor.snapshot()
         assert snap.last_refusal is not None and "outside the work volume" in snap.last_refusal.detail
+
+
+def test_a_target_the_arm_cannot_reach_is_commanded_once_not_again_on_every_fixation(rig) -> None:  # type: ignore[no-untyped-def]
+    """Issue 13's restless arm on a fresh clone: the estimate of a cube sat inside the cube, the
+    arm stopped on its top, short of the set-point, and every later fixation of the same cube
+    re-commanded it (three moves in 20 s). A blocked target stays the current one."""
+    world, cursor, _sup, arm, run = rig
+    cube = world.object_positions_cm()["red_cube"]
+    target = Vec3(cube.x + 2.5, cube.y, cube.z + 0.5)  # a finger lands on the cube's top
+    world.attend(target)
+    moves = [c for c in _fixate_with_blinks(world, run, 25.0) if c.kind == "move"]
+    assert len(moves) == 1, moves
+    assert moves[0].xyz_cm is not None and moves[0].xyz_cm.distance_to(target) < 1.0
+    assert arm.state().ee_xyz_cm.distance_to(target) > cursor.arrival_tolerance_cm  # the cube held it off
+    short = [e for e in cursor.snapshot().events if e.kind == "arrived"]
+    assert short and "short of the target" in short[-1].detail
+    assert cursor.snapshot().phase == "at_target"
+    world.attend(Vec3(-8.0, 30.0, 15.0))  # a new target still moves it
+    assert len([c for c in run(4.0) if c.kind == "move"]) == 1
