@@ -47,6 +47,12 @@ class PupilObs:
     position is then NaN. ``confidence`` in [0, 1] is the detector's own score.
     ``diameter_px`` is the fitted pupil's mean diameter (NaN when unknown); its
     collapse is what a partly closed lid looks like.
+
+    ``cr_x_px, cr_y_px`` is the corneal reflection (glint, the first Purkinje image) of the
+    camera's IR LED nearest the pupil, NaN where none was found or the tracker does not
+    report one; ``cr_confidence`` in [0, 1] is the detector's score for it. Pupil minus
+    glint moves with the eye's rotation but hardly with a small head translation, which is
+    what lets a fixed-camera tracker tell the two apart.
     """
 
     x_px: float
@@ -54,6 +60,14 @@ class PupilObs:
     valid: bool
     confidence: float = 1.0
     diameter_px: float = math.nan
+    cr_x_px: float = math.nan
+    cr_y_px: float = math.nan
+    cr_confidence: float = 0.0
+
+    @property
+    def has_cr(self) -> bool:
+        """Whether a glint was found with the pupil."""
+        return self.valid and math.isfinite(self.cr_x_px) and math.isfinite(self.cr_y_px)
 
     @staticmethod
     def lost() -> PupilObs:
