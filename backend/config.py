@@ -82,6 +82,11 @@ class CalibrationSettings(_Section):
         "gp", description="Calibration model: Gaussian Process ('gp', paper 000) or the quadratic polynomial baseline."
     )
     seed: int = Field(0, description="Seed of the trajectory and the model fit.")
+    inputs: Literal["auto", "pupil", "pupil+cr"] = Field(
+        "auto",
+        description="What the calibration maps: the pupils alone, or with each eye's glint (corneal reflection), "
+        "which measures head drift; 'auto' uses glints when at least half the frames have them.",
+    )
 
 
 class ControlSettings(_Section):

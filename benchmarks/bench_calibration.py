@@ -45,6 +45,7 @@ from backend.calibration.model import (
     fit_calibration,
     fit_points,
     select_points,
+    with_inputs,
 )
 from backend.calibration.trajectory import (
     FixationWindow,
@@ -73,10 +74,16 @@ class Session:
     val_left: np.ndarray
     val_right: np.ndarray
     windows: tuple[FixationWindow, ...]
+    val_left_cr: np.ndarray | None = None
+    val_right_cr: np.ndarray | None = None
 
 
 def _xy(obs: PupilObs) -> tuple[float, float]:
     return (obs.x_px, obs.y_px) if obs.valid else (math.nan, math.nan)
+
+
+def _cr(obs: PupilObs) -> tuple[float, float]:
+    return (obs.cr_x_px, obs.cr_y_px) if obs.has_cr else (math.nan, math.nan)
 
 
 def simulate_session(
@@ -110,7 +117,9 @@ def simulate_session(
     mt, mx = mt[order], mx[order]
     keep = (t >= mt[0]) & (t <= mt[-1])
     rows = np.column_stack([np.interp(t[keep], mt, mx[:, k]) for k in range(3)])
-    data = CalibrationData(t[keep], left[keep], right[keep], rows)
+    left_cr = np.array([_cr(s.left) for s in samples])
+    right_cr = np.array([_cr(s.right) for s in samples])
+    data = CalibrationData(t[keep], left[keep], right[keep], rows, left_cr[keep], right_cr[keep])
     # Validation: static points off the path, ~2 s each, the first 0.5 s not scored.
     points = validation_points(DEFAULT_WORK_VOLUME, n_validation, rng, trajectory=traj)
     t0 = float(t_cal[-1]) + 1.0 / rate
@@ -127,6 +136,8 @@ def simulate_session(
         np.array([_xy(s.left) for s in vs]),
         np.array([_xy(s.right) for s in vs]),
         plan.windows,
+        np.array([_cr(s.left) for s in vs]),
+        np.array([_cr(s.right) for s in vs]),
     )
 
 
@@ -138,17 +149,27 @@ class Scores:
     val_recentred: FixationEvaluation | None = None
 
 
-def score_session(session: Session, method: str, options: FitOptions | None = None, seed: int = 0) -> Scores:
+def score_session(
+    session: Session, method: str, options: FitOptions | None = None, seed: int = 0, inputs: str = "pupil"
+) -> Scores:
+    """Fit on the session's calibration rows, score the split and the validation fixations.
+    ``inputs="pupil+cr"``: the pupils with the glint-measured head shift taken out
+    (``backend.calibration.glints``), the same correction on the validation rows."""
     t0 = time.perf_counter()
-    model = fit_calibration(session.data, method, rng=np.random.default_rng(seed), options=options)
+    data, correction = with_inputs(session.data, inputs)
+    model = fit_calibration(data, method, rng=np.random.default_rng(seed), options=options)
     fit_s = time.perf_counter() - t0
+    val_left, val_right = session.val_left, session.val_right
+    if correction is not None:
+        assert session.val_left_cr is not None and session.val_right_cr is not None
+        val_left, val_right = correction.correct(
+            session.val_t_s, val_left, val_right, session.val_left_cr, session.val_right_cr
+        )
     opts = dataclasses.replace(options or FitOptions(), lag_s=model.info["lag_s"])
-    points, _ = select_points(session.data, opts)
-    split = evaluate_split(points, method, np.random.default_rng(seed), options=opts, rows=session.data)
-    val = evaluate_fixations(model, session.val_t_s, session.val_left, session.val_right, session.windows)
-    rc = evaluate_fixations_recentred(
-        model, session.val_t_s, session.val_left, session.val_right, session.windows
-    )
+    points, _ = select_points(data, opts)
+    split = evaluate_split(points, method, np.random.default_rng(seed), options=opts, rows=data)
+    val = evaluate_fixations(model, session.val_t_s, val_left, val_right, session.windows)
+    rc = evaluate_fixations_recentred(model, session.val_t_s, val_left, val_right, session.windows)
     return Scores(split, val, fit_s, rc)
 
 
@@ -274,10 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     n_part = 3 if args.quick else args.participants
     variants = {
-        "gp": ("gp", FitOptions()),
-        "poly": ("poly", FitOptions()),
+        "gp": ("gp", FitOptions(), "pupil"),
+        # Issue 14: the same GP on pupils with the glint-measured head shift taken out.
+        "gp+cr": ("gp", FitOptions(), "pupil+cr"),
+        "poly": ("poly", FitOptions(), "pupil"),
         # What a common 2-D tracker does: the collected points as they are, plain least squares.
-        "poly-plain": ("poly", FitOptions(smooth_half_window_s=0.0, reject_outliers=False)),
+        "poly-plain": ("poly", FitOptions(smooth_half_window_s=0.0, reject_outliers=False), "pupil"),
     }
     default_noise = NoiseParams()
     conditions = {
@@ -297,8 +320,8 @@ def main(argv: list[str] | None = None) -> int:
                 sessions.append(s)
             sim_s = time.perf_counter() - t0
             line = [f"[{cname}] participant {seed}: simulated in {sim_s:.1f} s"]
-            for vname, (method, opts) in variants.items():
-                sc = score_session(s, method, opts, seed=seed)
+            for vname, (method, opts, inputs) in variants.items():
+                sc = score_session(s, method, opts, seed=seed, inputs=inputs)
                 per[vname].append(sc)
                 line.append(
                     f"{vname}: split {sc.split.euclid_mean_cm:.2f}, off-path {sc.val.euclid_mean_cm:.2f} cm (fit {sc.fit_s:.1f} s)"
@@ -338,13 +361,16 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(_table(rows))
         print("  * re-centred on the previous validation fixation (its known target), fixations 2-9 scored")
-        gp_val = np.array([sc.val.euclid_mean_cm for sc in per["gp"]])
-        for base in ("poly", "poly-plain"):
-            b = np.array([sc.val.euclid_mean_cm for sc in per[base]])
-            print(
-                f"off-trajectory per-fixation error: gp {gp_val.mean():.2f} cm vs {base} {b.mean():.2f} cm: "
-                f"gp {100 * (1 - gp_val.mean() / b.mean()):.0f} % lower (target: <= 1.0 cm, >= 30 % lower)"
-            )
+        for model_name in ("gp", "gp+cr"):
+            gp_val = np.array([sc.val.euclid_mean_cm for sc in per[model_name]])
+            for base in ("poly", "poly-plain"):
+                b = np.array([sc.val.euclid_mean_cm for sc in per[base]])
+                print(
+                    f"off-trajectory per-fixation error: {model_name} {gp_val.mean():.2f} cm vs {base} {b.mean():.2f} cm: "
+                    f"{model_name} {100 * (1 - gp_val.mean() / b.mean()):.0f} % lower (target: <= 1.0 cm, >= 30 % lower)"
+                )
+            worst = max(float(np.nanmax(sc.val.error_cm)) for sc in per[model_name])
+            print(f"  {model_name}: worst validation fixation {worst:.2f} cm")
         over = sum(sc.split.n_over_4cm for sc in per["gp"])
         outside = sum(sc.split.n_over_4cm_outside_95 for sc in per["gp"])
         n_test = sum(sc.split.n_test for sc in per["gp"])

@@ -65,6 +65,13 @@ class NoiseParams:
     confidence_jitter_sd: float = 0.02
     # Glint taken for the pupil: rare (assumed 0.2 % of frames per eye).
     outlier_prob_per_frame: float = 0.002
+    # Centroid noise of the glint: a small saturated spot is located better than the pupil's
+    # ellipse, ~0.2-0.3 px at this scale (assumption; Merchant et al. 1974, IEEE TBME 21:309
+    # report the reflection as the more stable of the two features).
+    glint_noise_sd_px: float = 0.25
+    # Frames whose glint the detector misses although it is on the cornea (a lash over it, the
+    # lid's edge, a second reflection taken instead): assumed 1 %.
+    glint_miss_prob_per_frame: float = 0.01
     # Frames lost per eye (single drops and short bursts, independent eyes); ~1 % is
     # typical of low-cost trackers (assumption; Holmqvist et al. 2011, Eye Tracking, ch. 4
     # on data loss).
@@ -108,6 +115,8 @@ class NoiseParams:
             diameter_noise_sd_px=0.0,
             confidence_jitter_sd=0.0,
             outlier_prob_per_frame=0.0,
+            glint_noise_sd_px=0.0,
+            glint_miss_prob_per_frame=0.0,
             data_loss_fraction=0.0,
             blink_rate_scale=0.0,
             head_translation_sd_mm=0.0,
@@ -126,6 +135,8 @@ class NoiseParams:
             diameter_noise_sd_px=self.diameter_noise_sd_px * factor,
             confidence_jitter_sd=self.confidence_jitter_sd * factor,
             outlier_prob_per_frame=min(self.outlier_prob_per_frame * factor, 1.0),
+            glint_noise_sd_px=self.glint_noise_sd_px * factor,
+            glint_miss_prob_per_frame=min(self.glint_miss_prob_per_frame * factor, 1.0),
             data_loss_fraction=min(self.data_loss_fraction * factor, 0.49),
             blink_rate_scale=self.blink_rate_scale * factor,
             head_translation_sd_mm=self.head_translation_sd_mm * factor,
@@ -146,10 +157,17 @@ class ParticipantParams:
     # Smith 2000, Optics of the Human Eye, app. A); centre of rotation ~13.5 mm behind the
     # vertex (textbook value; Fry & Hill 1962, Am J Optom 39:581: 13-15 mm) -> 10.5 mm.
     rotation_centre_to_pupil_mm: float = 10.5
-    # Anterior corneal radius 7.7 mm, its centre 7.7 mm behind the vertex (Gullstrand),
-    # i.e. 13.5 - 7.7 = 5.8 mm in front of the rotation centre. Used for the glint only.
-    cornea_radius_mm: float = 7.7
-    cornea_centre_from_rotation_centre_mm: float = 5.8
+    # The cornea as a convex spherical mirror for the LED's glint: anterior radius 7.8 mm (Le
+    # Grand's theoretical eye; Atchison & Smith 2000, app. A; Guestrin & Eizenman 2006 use 7.8),
+    # its centre 5.3 mm in front of the rotation centre on the optical axis (the vertex then
+    # lies 13.1 mm in front of it, within Fry & Hill's 13-15 mm).
+    cornea_radius_mm: float = 7.8
+    cornea_centre_from_rotation_centre_mm: float = 5.3
+    # Half-angle of the corneal cap seen from the corneal centre: a corneal diameter of ~11.5 mm
+    # (horizontal visible iris diameter 11.7 +- 0.5 mm; Rüfer et al. 2005, Cornea 24:259) on a
+    # 7.8 mm sphere is asin(5.75 / 7.8) = 47 deg. A reflection beyond it falls on the sclera,
+    # which is not a mirror: the glint is lost (extreme gaze away from the LED).
+    cornea_cap_half_angle_deg: float = 47.0
     # Entrance pupil 3-5 mm under indoor light (Watson & Yellott 2012, J Vis 12(10):12).
     pupil_diameter_mm: float = 4.0
     # Angle kappa (visual vs optical axis): visual axis ~5 deg nasal and ~1.5 deg up of the
@@ -183,7 +201,9 @@ class ParticipantParams:
     camera_scale_px_per_mm: float = 10.0
     # At setup the experimenter centres the pupil seen while looking at this point.
     camera_aim_cm: Vec3 = DEFAULT_WORK_VOLUME.centre_cm
-    # IR LED beside each camera (its glint is the outlier source), 15 mm below the lens.
+    # IR LED beside each camera, 15 mm below the lens (design choice; GT3D's LEDs sit next to
+    # the camera). Its corneal reflection is the glint every sample carries, and the outlier
+    # source (the glint taken for the pupil).
     led_below_camera_mm: float = 15.0
     # --- blinks ---
     # Spontaneous blink rate ~17/min at rest, lower during visual tasks (Bentivoglio et
@@ -613,6 +633,71 @@ def _closest_point(
     )
 
 
+def corneal_reflection_point(
+    centre: tuple[float, float, float],
+    radius: float,
+    light: tuple[float, float, float],
+    camera: tuple[float, float, float],
+    iterations: int = 8,
+) -> tuple[float, float, float]:
+    """The point of a convex spherical mirror (``centre``, ``radius``) where light from ``light``
+    is reflected into ``camera``: the surface normal there bisects the directions to the two.
+
+    Every ray the camera receives from the glint passes through this point (the virtual image
+    lies on the same ray behind the surface), so its projection is the glint's pixel. Solved by
+    fixed-point iteration on the normal, started from the bisector seen from the centre; the
+    fix moves by less than a nanometre after 5-6 iterations at eye-camera distances.
+    """
+    cx, cy, cz = centre
+    n = (0.0, 0.0, 0.0)
+    px, py, pz = cx, cy, cz
+    for _ in range(iterations):
+        lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz
+        kx, ky, kz = camera[0] - px, camera[1] - py, camera[2] - pz
+        nl = math.sqrt(lx * lx + ly * ly + lz * lz)
+        nk = math.sqrt(kx * kx + ky * ky + kz * kz)
+        bx, by, bz = lx / nl + kx / nk, ly / nl + ky / nk, lz / nl + kz / nk
+        nb = math.sqrt(bx * bx + by * by + bz * bz)
+        n = (bx / nb, by / nb, bz / nb)
+        px, py, pz = cx + radius * n[0], cy + radius * n[1], cz + radius * n[2]
+    return px, py, pz
+
+
+def glint_image_px(
+    params: ParticipantParams, eye: _Eye, pos: tuple[float, float, float], rot: Mat3, az: float, el: float
+) -> tuple[float, float] | None:
+    """(x_px, y_px) of the camera LED's glint for a visual axis at (az, el), noise-free; None
+    where the reflection point lies outside the corneal cap (it would be on the sclera)."""
+    c, o, _ = _pupil_world(eye, pos, rot, az, el)
+    cc = params.cornea_centre_from_rotation_centre_mm / _MM_PER_CM
+    centre = (c[0] + cc * o[0], c[1] + cc * o[1], c[2] + cc * o[2])
+    radius = params.cornea_radius_mm / _MM_PER_CM
+    cam = eye.camera
+    p = corneal_reflection_point(centre, radius, eye.led_cm, cam.position_cm)
+    # The normal at the reflection point against the optical axis: inside the cap or not.
+    cos_off_axis = ((p[0] - centre[0]) * o[0] + (p[1] - centre[1]) * o[1] + (p[2] - centre[2]) * o[2]) / radius
+    if cos_off_axis < math.cos(params.cornea_cap_half_angle_deg * _DEG):
+        return None
+    x, y, _ = cam.project(p)
+    return x, y
+
+
+def project_glints(
+    params: ParticipantParams, head_pose: HeadPose, gaze_target_world_cm: tuple[float, float, float]
+) -> tuple[PixelXY | None, PixelXY | None]:
+    """Noise-free (left, right) glint pixels with both visual axes on the target (as
+    ``project_pupils``); None for an eye whose reflection falls off its cornea."""
+    eyes = _eyes_for(params)
+    pos = head_pose.position_cm
+    r = head_pose.rotation_head_to_world
+    out: list[PixelXY | None] = []
+    for eye in eyes:
+        az, el = _angles_to(_eye_centre(eye, pos, r), gaze_target_world_cm)
+        g = glint_image_px(params, eye, pos, r, az + eye.strab_az_deg, el + eye.strab_el_deg)
+        out.append(None if g is None else PixelXY(*g))
+    return out[0], out[1]
+
+
 class SimParticipant:
     """A simulated participant in front of two fixed eye cameras, stepped in simulated time.
 
@@ -625,7 +710,9 @@ class SimParticipant:
         self.params = params
         self.camera_rate_hz: float = params.camera_rate_hz
         self._eyes = _eyes_for(params)
-        s_oc, s_meas, s_art, s_head = np.random.SeedSequence([seed, 0x51A7]).spawn(4)
+        # Children are derived by index: adding a stream leaves the earlier ones' draws as they were.
+        s_oc, s_meas, s_art, s_head, s_glint = np.random.SeedSequence([seed, 0x51A7]).spawn(5)
+        self._glint_draws = RandomStream(np.random.default_rng(s_glint))
         self._meas = RandomStream(np.random.default_rng(s_meas))
         self._art = RandomStream(np.random.default_rng(s_art))
         self._head_draws = RandomStream(np.random.default_rng(s_head))
@@ -819,14 +906,20 @@ class SimParticipant:
             return PupilObs.lost()
         meas = self._meas
         sd = noise.pixel_noise_sd_px
-        if outlier:
-            gx, gy = self._glint_px(eye, pos, rot, az, el)
+        glint = self._glint_px(eye, pos, rot, az, el)
+        if glint is not None and not cam.contains(*glint):
+            glint = None
+        if outlier and glint is not None:
+            gx, gy = glint
             if sd > 0:
                 gx += sd * meas.normal()
                 gy += sd * meas.normal()
-            if cam.contains(gx, gy):
-                # A glint is a small bright blob: small "pupil", unsure detector.
-                return PupilObs(gx, gy, True, 0.3 + 0.3 * art.uniform(), 0.05 * px_per_cm)
+            # A glint is a small bright blob: small "pupil", unsure detector, and no glint beside it.
+            return PupilObs(gx, gy, True, 0.3 + 0.3 * art.uniform(), 0.05 * px_per_cm)
+        # The glint has its own random stream: the pupil's noise and artefacts draw as before.
+        g = self._glint_draws
+        if glint is not None and noise.glint_miss_prob_per_frame > 0 and g.uniform() < noise.glint_miss_prob_per_frame:
+            glint = None
         diameter_px = (
             (p.pupil_diameter_mm + self._pupil_dev_mm) / _MM_PER_CM * px_per_cm * 0.5 * (1.0 + cos_view)
         )
@@ -844,21 +937,23 @@ class SimParticipant:
             diameter_px = max(diameter_px + noise.diameter_noise_sd_px * meas.normal(), 0.5)
         if noise.confidence_jitter_sd > 0:
             confidence += noise.confidence_jitter_sd * meas.normal()
-        return PupilObs(x, y, True, min(max(confidence, 0.0), 1.0), diameter_px)
+        cr_x = cr_y = math.nan
+        cr_conf = 0.0
+        if glint is not None and k < p.lid_cover_lost_fraction:
+            cr_x, cr_y = glint
+            if noise.glint_noise_sd_px > 0:
+                cr_x += noise.glint_noise_sd_px * g.normal()
+                cr_y += noise.glint_noise_sd_px * g.normal()
+            cr_conf = 0.95
+        return PupilObs(
+            x, y, True, min(max(confidence, 0.0), 1.0), diameter_px, cr_x, cr_y, cr_conf
+        )
 
     def _glint_px(
         self, eye: _Eye, pos: tuple[float, float, float], rot: Mat3, az: float, el: float
-    ) -> tuple[float, float]:
-        """Image of the LED's corneal reflection: the virtual image at half the corneal radius."""
-        p = self.params
-        c, o, _ = _pupil_world(eye, pos, rot, az, el)
-        cc = p.cornea_centre_from_rotation_centre_mm / _MM_PER_CM
-        ccx, ccy, ccz = c[0] + cc * o[0], c[1] + cc * o[1], c[2] + cc * o[2]
-        led = eye.led_cm
-        lx, ly, lz = led[0] - ccx, led[1] - ccy, led[2] - ccz
-        h = 0.5 * p.cornea_radius_mm / _MM_PER_CM / math.sqrt(lx * lx + ly * ly + lz * lz)
-        gx, gy, _ = eye.camera.project((ccx + h * lx, ccy + h * ly, ccz + h * lz))
-        return gx, gy
+    ) -> tuple[float, float] | None:
+        """Image of the LED's corneal reflection, None where it falls off the corneal cap."""
+        return glint_image_px(self.params, eye, pos, rot, az, el)
 
     # ----------------------------------------------------------------- state (3-D view, tests)
     @property

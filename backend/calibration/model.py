@@ -72,6 +72,7 @@ from backend.calibration.geometry import (
     quadratic_basis,
     weighted_lstsq,
 )
+from backend.calibration.glints import DEFAULT_TIME_CONSTANT_S, GlintHeadCorrection
 from backend.calibration.gp import (
     ExactGP,
     GPHyperparameters,
@@ -172,12 +173,15 @@ class FitOptions:
 
 @dataclass(frozen=True, eq=False)
 class CalibrationData:
-    """Full-rate rows: pupil centres [px] (NaN where not detected) and the target [cm] per row."""
+    """Full-rate rows: pupil centres [px] (NaN where not detected) and the target [cm] per row;
+    optionally each eye's glint [px] (NaN where none was found; None: not recorded)."""
 
     t_s: FloatArray  # (n,)
     left_xy_px: FloatArray  # (n, 2)
     right_xy_px: FloatArray  # (n, 2)
     target_xyz_cm: FloatArray  # (n, 3)
+    left_cr_px: FloatArray | None = None  # (n, 2)
+    right_cr_px: FloatArray | None = None  # (n, 2)
 
     def __post_init__(self) -> None:
         n = np.asarray(self.t_s).shape[0]
@@ -187,6 +191,11 @@ class CalibrationData:
             "right_xy_px": (np.asarray(self.right_xy_px).shape, (n, 2)),
             "target_xyz_cm": (np.asarray(self.target_xyz_cm).shape, (n, 3)),
         }
+        if (self.left_cr_px is None) != (self.right_cr_px is None):
+            raise CalibrationError("glints must be given for both eyes or for neither")
+        if self.left_cr_px is not None and self.right_cr_px is not None:
+            shapes["left_cr_px"] = (np.asarray(self.left_cr_px).shape, (n, 2))
+            shapes["right_cr_px"] = (np.asarray(self.right_cr_px).shape, (n, 2))
         for name, (got, want) in shapes.items():
             if got != want:
                 raise CalibrationError(f"{name} has shape {got}, expected {want}")
@@ -560,12 +569,116 @@ def estimate_pupil_offset(
     return delta
 
 
-def load_model(data: bytes) -> GPCalibration | PolynomialCalibration:
+# What a calibration takes as input: the pupil centres alone, or with each eye's glint.
+INPUT_KINDS = ("pupil", "pupil+cr")
+# Share of the rows with both pupils that must also have both glints for "auto" to use them.
+_AUTO_GLINT_SHARE = 0.5
+
+
+class GlintCorrected:
+    """A calibration fitted on pupils with the glint-measured head shift taken out
+    (``backend.calibration.glints``). The base model is an ordinary pupil calibration; this
+    wrapper applies the same correction before it, in files and live."""
+
+    inputs = "pupil+cr"
+
+    def __init__(self, model: GPCalibration | PolynomialCalibration, correction: GlintHeadCorrection) -> None:
+        self.model = model
+        self.correction = correction
+        self.method = model.method
+        self.info = model.info
+        self.info["inputs"] = self.inputs
+        self._live = correction.live()
+
+    def predict(
+        self,
+        left_xy_px: FloatArray,
+        right_xy_px: FloatArray,
+        *,
+        t_s: FloatArray | None = None,
+        left_cr_px: FloatArray | None = None,
+        right_cr_px: FloatArray | None = None,
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """Mean and sd (n, 3) [cm] for rows in time order with both eyes' glints."""
+        if t_s is None or left_cr_px is None or right_cr_px is None:
+            raise CalibrationError(
+                "this calibration was fitted with glints: give each eye's glint "
+                "(left_cr_x_px, left_cr_y_px, right_cr_x_px, right_cr_y_px) and the time stamps"
+            )
+        left, right = self.correction.correct(t_s, left_xy_px, right_xy_px, left_cr_px, right_cr_px)
+        return self.model.predict(left, right)
+
+    def predict_one(self, sample: BinocularSample) -> GazePoint | None:
+        t = sample.t_s
+        shifted = []
+        # Each eye's head estimate takes every frame of that eye, as in files, whether or not
+        # the other eye was seen in it.
+        for eye, obs in ((0, sample.left), (1, sample.right)):
+            hx, hy = self._live.shift(eye, t, obs.x_px, obs.y_px, obs.cr_x_px, obs.cr_y_px)
+            shifted.append(replace(obs, x_px=obs.x_px - hx, y_px=obs.y_px - hy))
+        if not sample.both_valid:
+            return None
+        return self.model.predict_one(BinocularSample(t, shifted[0], shifted[1]))
+
+    @property
+    def head_shift_px(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The live head-shift estimate per eye [px]."""
+        return self._live.head_shift_px
+
+    def to_bytes(self) -> bytes:
+        meta, arrays = storage.unpack(self.model.to_bytes())
+        meta["inputs"] = self.inputs
+        meta["cr_time_constant_s"] = self.correction.time_constant_s
+        return storage.pack(meta, {**arrays, **self.correction.to_arrays()})
+
+
+def with_inputs(
+    data: CalibrationData, inputs: str = "auto"
+) -> tuple[CalibrationData, GlintHeadCorrection | None]:
+    """The rows a pupil model is fitted on, and the glint correction that made them (None for
+    pupils alone). ``inputs``: "pupil", "pupil+cr", or "auto" (glints where at least half of
+    the rows with both pupils have both glints)."""
+    if inputs not in (*INPUT_KINDS, "auto"):
+        raise CalibrationError(f"inputs must be one of {', '.join((*INPUT_KINDS, 'auto'))}, got {inputs!r}")
+    if inputs == "pupil":
+        return data, None
+    has = data.left_cr_px is not None and data.right_cr_px is not None
+    if not has:
+        if inputs == "pupil+cr":
+            raise CalibrationError("glints were asked for, but the recording has none: calibrate on pupils alone")
+        return data, None
+    assert data.left_cr_px is not None and data.right_cr_px is not None
+    left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
+    lcr, rcr = np.asarray(data.left_cr_px), np.asarray(data.right_cr_px)
+    pupils = _valid_rows(left, right)
+    glints = pupils & _valid_rows(lcr, rcr)
+    if inputs == "auto" and glints.sum() < _AUTO_GLINT_SHARE * max(int(pupils.sum()), 1):
+        log.info("glints in %d of %d rows with both pupils: calibrating on pupils alone", glints.sum(), pupils.sum())
+        return data, None
+    correction = GlintHeadCorrection.fit(left, right, lcr, rcr)
+    cl, cr = correction.correct(np.asarray(data.t_s), left, right, lcr, rcr)
+    return CalibrationData(data.t_s, cl, cr, data.target_xyz_cm), correction
+
+
+def load_model(data: bytes) -> GPCalibration | PolynomialCalibration | GlintCorrected:
     """A model from ``to_bytes`` output; ``CalibrationError`` on a corrupt or foreign file."""
     meta, arrays = storage.unpack(data, METHODS)
-    if meta["method"] == GP_METHOD:
-        return GPCalibration._from_unpacked(meta, arrays)
-    return PolynomialCalibration._from_unpacked(meta, arrays)
+    base: GPCalibration | PolynomialCalibration = (
+        GPCalibration._from_unpacked(meta, arrays)
+        if meta["method"] == GP_METHOD
+        else PolynomialCalibration._from_unpacked(meta, arrays)
+    )
+    inputs = meta.get("inputs", "pupil")
+    if inputs == "pupil":
+        return base
+    if inputs != "pupil+cr":
+        raise CalibrationError(f"the calibration file's inputs {inputs!r} are not known to this version; fit a new one")
+    correction = GlintHeadCorrection(
+        storage.require(arrays, "cr_coef_left", (6, 2)),
+        storage.require(arrays, "cr_coef_right", (6, 2)),
+        float(meta.get("cr_time_constant_s", DEFAULT_TIME_CONSTANT_S)),
+    )
+    return GlintCorrected(base, correction)
 
 
 # -- fitting ----------------------------------------------------------------------------------
@@ -949,6 +1062,7 @@ __all__ = [
     "CalibrationModel",
     "FitOptions",
     "GPCalibration",
+    "GlintCorrected",
     "PolynomialCalibration",
     "Recentred",
     "estimate_pupil_offset",
@@ -956,4 +1070,5 @@ __all__ = [
     "fit_points",
     "load_model",
     "select_points",
+    "with_inputs",
 ]

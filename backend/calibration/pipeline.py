@@ -18,7 +18,15 @@ from typing import Any
 import numpy as np
 
 from backend.calibration.evaluation import SplitEvaluation, evaluate_fixations, evaluate_split
-from backend.calibration.model import CalibrationData, FitOptions, fit_calibration, fit_points, select_points
+from backend.calibration.model import (
+    CalibrationData,
+    FitOptions,
+    GlintCorrected,
+    fit_calibration,
+    fit_points,
+    select_points,
+    with_inputs,
+)
 from backend.calibration.trajectory import FixationWindow
 from backend.errors import CalibrationError
 from backend.types import BinocularSample, MarkerSample
@@ -64,6 +72,22 @@ def pupil_arrays(samples: Sequence[BinocularSample]) -> tuple[np.ndarray, np.nda
     return t, left, right
 
 
+def glint_arrays(samples: Sequence[BinocularSample]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(left_cr_px (n, 2), right_cr_px (n, 2)), NaN where that eye had no glint; None when no
+    sample has one (a tracker that does not report glints)."""
+    n = len(samples)
+    left = np.full((n, 2), np.nan)
+    right = np.full((n, 2), np.nan)
+    for i, s in enumerate(samples):
+        if s.left.has_cr:
+            left[i] = (s.left.cr_x_px, s.left.cr_y_px)
+        if s.right.has_cr:
+            right[i] = (s.right.cr_x_px, s.right.cr_y_px)
+    if not (np.isfinite(left).any() or np.isfinite(right).any()):
+        return None
+    return left, right
+
+
 def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSample]) -> CalibrationData:
     """Full-rate rows: each eye sample with the marker interpolated at its time stamp.
 
@@ -76,6 +100,7 @@ def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSam
     mt = np.array([m.t_s for m in markers])
     mx = np.array([tuple(m.xyz_cm) for m in markers])
     t, left, right = pupil_arrays(eye)
+    glints = glint_arrays(eye)
     keep = (t >= mt[0]) & (t <= mt[-1])
     if keep.sum() < 2:
         raise CalibrationError(
@@ -83,7 +108,9 @@ def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSam
         )
     t, left, right = t[keep], left[keep], right[keep]
     target = np.column_stack([np.interp(t, mt, mx[:, k]) for k in range(3)])
-    return CalibrationData(t, left, right, target)
+    if glints is None:
+        return CalibrationData(t, left, right, target)
+    return CalibrationData(t, left, right, target, glints[0][keep], glints[1][keep])
 
 
 def fit_and_evaluate(
@@ -91,6 +118,7 @@ def fit_and_evaluate(
     method: str,
     progress: Callable[[FitProgress], None] | None = None,
     seed: int = 0,
+    inputs: str = "auto",
 ) -> FitResult:
     def stage(name: str, lo: float, hi: float) -> Callable[[str, float], None]:
         def report(sub: str, f: float) -> None:
@@ -99,7 +127,9 @@ def fit_and_evaluate(
 
         return report
 
-    data = recording_to_data(recording.eye, recording.marker)
+    # With glints, everything below (fit, split, validation, baseline) runs on the pupils with
+    # the glint-measured head shift taken out; the stored model applies the same correction.
+    data, correction = with_inputs(recording_to_data(recording.eye, recording.marker), inputs)
     model = fit_calibration(
         data, method, progress=stage("fitting the calibration", 0.0, 0.5), rng=np.random.default_rng(seed)
     )
@@ -112,6 +142,15 @@ def fit_and_evaluate(
     report["split"] = _metrics(split.to_dict())
     report["points"] = _point_counts(recording.accepted_during_run, len(points), model.info, split)
     v_t, v_left, v_right = pupil_arrays(recording.validation_eye)
+    report["inputs"] = "pupil" if correction is None else "pupil+cr"
+    report["glint_share"] = _glint_share(recording.eye)
+    if correction is not None:
+        v_glints = glint_arrays(recording.validation_eye)
+        if v_glints is None:
+            raise CalibrationError(
+                "the validation fixations have no glints although the calibration had them: check the eye cameras' LEDs"
+            )
+        v_left, v_right = correction.correct(v_t, v_left, v_right, *v_glints)
     windows = list(recording.validation_windows)
     validation = evaluate_fixations(model, v_t, v_left, v_right, windows) if windows else None
     if validation is not None and validation.summary.n == 0:
@@ -135,12 +174,21 @@ def fit_and_evaluate(
         report["baseline"] = None
     if progress is not None:
         progress(FitProgress("saving", 1.0))
+    stored = model if correction is None else GlintCorrected(model, correction)
     return FitResult(
-        model_bytes=model.to_bytes(),
+        model_bytes=stored.to_bytes(),
         report=_json_safe(report),
         n_points=len(points),
         validation_mean_cm=validation.euclid_mean_cm if validation is not None else None,
     )
+
+
+def _glint_share(samples: Sequence[BinocularSample]) -> float | None:
+    """Share of the frames with both pupils that also had both glints (None: no such frame)."""
+    both = [s for s in samples if s.both_valid]
+    if not both:
+        return None
+    return sum(1 for s in both if s.left.has_cr and s.right.has_cr) / len(both)
 
 
 def _point_counts(

@@ -278,7 +278,9 @@ class CalibrationRun:
             self._fit_progress = p
 
         try:
-            result = fit_and_evaluate(recording, self.method, progress=progress, seed=self.settings.seed)
+            result = fit_and_evaluate(
+                recording, self.method, progress=progress, seed=self.settings.seed, inputs=self.settings.inputs
+            )
             record = self.store.add_calibration(
                 self.participant_id,
                 self.method,
