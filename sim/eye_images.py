@@ -17,6 +17,26 @@ at the top-left pixel's centre, x right, y down (``backend.types``). The pupil i
 exact area coverage at its edge (anti-aliased) so that its true centre is known to far below a
 pixel; blur is symmetric (a Gaussian and a centred line kernel), so it does not move it.
 
+The camera's own IR LED and its corneal reflection (issue 14): the first glint is physical, not
+drawn at random. The cornea's front surface is a convex mirror, a sphere of radius
+``cornea_radius_mm`` = 7.8 mm (Le Grand's theoretical eye, anterior corneal radius 7.8 mm; issue
+14: "radius about 7.8 mm") whose centre lies ``cornea_offset_mm`` = 5.3 mm in front of the eye's
+rotation centre on the optical axis (issue 14: "its centre about 5.3 mm in front of the eye's
+rotation centre"). The LED sits at ``led_mm`` (x right, y down, z towards the camera, mm from the
+eye's rotation centre; ``DEFAULT_LED_MM``: 15 mm below the camera's axis, 40 mm in front of the
+eye, an assumed GT3D-like mount: paper 000 says only that each PS3 camera is lit by an IR LED).
+The glint the camera sees is the point of the sphere where the law of reflection sends the LED's
+light into the camera: there the surface normal bisects the unit directions to the LED and to the
+camera. The camera is orthographic (below), so the direction to it is +z everywhere; the point is
+found by fixed-point iteration (``corneal_reflection``). Millimetres become pixels with the scale
+the pupil's geometry implies: the pupil lies ``rotation_to_pupil_mm`` = 10.5 mm from the rotation
+centre (a 13.1 mm deep cornea apex, 7.8 + 5.3, less an anterior chamber and cornea of about
+2.6 mm), imaged as ``pupil_sphere_radius_px``, so px per mm = pupil_sphere_radius_px / 10.5. No
+glint is imaged where the reflection point would lie beyond the limbus (its distance from the
+optical axis more than the iris's radius: there the sclera, not the cornea, mirrors the LED),
+under a lid, or on a closed eye; ``EyeTruth.cr_x_px, cr_y_px`` is then NaN. ``glints`` are the
+other spots (other LEDs, reflections), distractors with random places.
+
 ``render_eye(params, rng)`` draws one image (``rng`` only feeds the noise and texture, so the
 same params and seed give the same image); ``EyeImageParams.sample(rng, size)`` draws random
 params; ``synthetic_set(n, seed, size)`` gives a seeded, deterministic list of both.
@@ -25,13 +45,16 @@ params; ``synthetic_set(n, seed, size)`` gives a seeded, deterministic list of b
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+# The camera's IR LED (mm from the eye's rotation centre: x right, y down, z towards the camera):
+# 15 mm below the camera's axis, 40 mm in front of the eye (an assumption, see the docstring).
+DEFAULT_LED_MM: tuple[float, float, float] = (0.0, 15.0, 40.0)
 REFERENCE_HEIGHT = 240  # lengths in ``sample`` are drawn at 320 x 240 and scaled with the height
 SIZES: dict[str, tuple[int, int]] = {"320x240": (320, 240), "640x480": (640, 480), "384x288": (384, 288)}
 
@@ -76,7 +99,19 @@ class EyeImageParams:
     lash_count: int = 0
     lash_level: float = 40.0
     lash_length_px: float = 30.0
+    # distractor spots (other LEDs, reflections): random places, not the camera LED's reflection
     glints: tuple[Glint, ...] = ()
+    # The camera's IR LED [mm from the eye's rotation centre: x right, y down, z towards the
+    # camera]; None: no LED reflection (the module docstring has the physics and sources). Its
+    # glint's radius [px] and peak grey level as drawn.
+    led_mm: tuple[float, float, float] | None = None
+    led_glint_radius_px: float = 2.0
+    led_glint_level: float = 250.0
+    # Le Grand's theoretical eye: anterior corneal radius 7.8 mm; the corneal sphere's centre
+    # 5.3 mm in front of the rotation centre (issue 14); the pupil 10.5 mm from it (the scale).
+    cornea_radius_mm: float = 7.8
+    cornea_offset_mm: float = 5.3
+    rotation_to_pupil_mm: float = 10.5
     contact_lens: bool = False
     # illumination: a linear gain gradient across the image (fraction per image width/height),
     # vignetting (gain lost at the corners) and sensor noise / blur
@@ -96,6 +131,17 @@ class EyeImageParams:
             raise ValueError("need 0 < pupil_radius_px < iris_radius_px")
         if abs(self.yaw_deg) >= 80 or abs(self.pitch_deg) >= 80:
             raise ValueError("yaw and pitch must be within +-80 degrees")
+        if not (self.cornea_radius_mm > 0 and self.rotation_to_pupil_mm > 0):
+            raise ValueError("cornea_radius_mm and rotation_to_pupil_mm must be > 0 (mm)")
+        if self.led_mm is not None:
+            if len(self.led_mm) != 3 or not all(math.isfinite(v) for v in self.led_mm):
+                raise ValueError(f"led_mm {self.led_mm}: give three finite numbers x, y, z (mm)")
+            reach = self.cornea_offset_mm + self.cornea_radius_mm
+            if math.sqrt(sum(v * v for v in self.led_mm)) <= reach or self.led_mm[2] <= 0:
+                raise ValueError(
+                    f"led_mm {self.led_mm}: the LED must be in front of the eye (z > 0) and outside "
+                    f"the cornea (more than {reach:g} mm from the rotation centre)"
+                )
 
     # -- the pupil's ellipse (ground truth) ---------------------------------------------------
     def gaze(self) -> tuple[float, float, float]:
@@ -116,6 +162,42 @@ class EyeImageParams:
         # the major axis is perpendicular to the gaze's direction in the image
         angle = 0.0 if math.hypot(gx, gy) < 1e-9 else (math.degrees(math.atan2(gy, gx)) + 90.0) % 180.0
         return cx, cy, 2.0 * radius, minor, angle
+
+    # -- the camera LED's corneal reflection (ground truth) ------------------------------------
+    def px_per_mm(self) -> float:
+        """Image scale [px/mm]: the pupil is ``rotation_to_pupil_mm`` from the rotation centre."""
+        return self.pupil_sphere_radius_px / self.rotation_to_pupil_mm
+
+    def corneal_reflection(self) -> tuple[float, float] | None:
+        """The LED's glint (the first Purkinje image) in image px, or None: no LED, or the
+        reflection point lies beyond the limbus (not on the cornea). Lids are not considered
+        here (``render_eye`` does)."""
+        if self.led_mm is None:
+            return None
+        g = np.array(self.gaze())
+        centre = self.cornea_offset_mm * g  # the corneal sphere's centre, mm from the rotation centre
+        led = np.array(self.led_mm, dtype=np.float64)
+        to_camera = np.array([0.0, 0.0, 1.0])  # orthographic: every ray to the camera is along +z
+        radius = self.cornea_radius_mm
+
+        def unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.asarray(v / np.linalg.norm(v), np.float64)
+
+        # the law of reflection: the normal bisects the directions to the LED and to the camera;
+        # the point moves the direction to the LED only a little (radius / distance), so a
+        # fixed-point iteration from the sphere's centre converges fast (12 rounds: < 1e-9 mm)
+        normal = unit(unit(led - centre) + to_camera)
+        for _ in range(12):
+            point = centre + radius * normal
+            normal = unit(unit(led - point) + to_camera)
+        point = centre + radius * normal
+        # beyond the limbus (the iris's edge under the cornea) the sclera mirrors the LED instead
+        rel = point - centre
+        off_axis = float(np.linalg.norm(rel - float(rel @ g) * g))
+        if float(normal @ g) <= 0.0 or off_axis > self.iris_radius_px / self.px_per_mm():
+            return None
+        ppm = self.px_per_mm()
+        return self.eye_x + ppm * float(point[0]), self.eye_y + ppm * float(point[1])
 
     # -- random draws ---------------------------------------------------------------------------
     @staticmethod
@@ -157,6 +239,7 @@ class EyeImageParams:
         iris_level = pupil_level + u(45.0, 120.0)
         n_glints = int(rng.integers(1, 5))
         glints = []
+        led_glint = (2.0 * s, 250.0)
         for k in range(n_glints):
             r = u(1.2, 3.5) * s
             kind = rng.random() if k else 0.0  # the first glint is on or near the pupil
@@ -169,9 +252,13 @@ class EyeImageParams:
             else:  # on the iris
                 a = u(0, 2 * math.pi)
                 d = pupil_r + (iris_r - pupil_r) * u(0.3, 1.0)
-            glints.append(Glint(pcx + d * math.cos(a), pcy + d * math.sin(a), r, u(220.0, 255.0)))
+            level = u(220.0, 255.0)
+            if k == 0:  # the camera LED's reflection: its place is physics (led_mm, below)
+                led_glint = (r, level)
+                continue
+            glints.append(Glint(pcx + d * math.cos(a), pcy + d * math.sin(a), r, level))
         lashes = int(rng.integers(0, 26)) if rng.random() < 0.6 else 0
-        return EyeImageParams(
+        params = EyeImageParams(
             width=w,
             height=h,
             eye_x=eye_x,
@@ -205,13 +292,24 @@ class EyeImageParams:
             motion_angle_deg=u(0.0, 180.0),
             texture=u(0.3, 1.0),
         )
+        # the camera's LED (drawn last, so the rest of the draw is as before glints were
+        # physical): 30-60 mm from the eye, 8-30 degrees off the camera's axis, beside or below it
+        dist, off, az = u(30.0, 60.0), math.radians(u(8.0, 30.0)), math.radians(u(-30.0, 210.0))
+        led = (
+            dist * math.sin(off) * math.cos(az),
+            dist * math.sin(off) * math.sin(az),
+            dist * math.cos(off),
+        )
+        return replace(params, led_mm=led, led_glint_radius_px=led_glint[0], led_glint_level=led_glint[1])
 
 
 @dataclass(frozen=True, slots=True)
 class EyeTruth:
     """The pupil ellipse as rendered (full axis lengths; angle of the major axis from +x towards
     +y, in [0, 180)); ``visible_fraction`` is the share of the pupil's area not covered by a lid.
-    A closed eye has ``closed`` True and NaN geometry."""
+    A closed eye has ``closed`` True and NaN geometry. ``cr_x_px, cr_y_px``: the centre of the
+    camera LED's corneal reflection as drawn (NaN: none visible: no LED, beyond the limbus,
+    under a lid, outside the image or a closed eye)."""
 
     x_px: float
     y_px: float
@@ -220,6 +318,8 @@ class EyeTruth:
     angle_deg: float
     visible_fraction: float
     closed: bool = False
+    cr_x_px: float = math.nan
+    cr_y_px: float = math.nan
     extra: dict[str, float] = field(default_factory=dict)
 
 
@@ -297,7 +397,18 @@ def render_eye(params: EyeImageParams, rng: np.random.Generator) -> tuple[NDArra
             xs, ys, (lens_e[0], lens_e[1], lens_e[2] - 3 * s, lens_e[3] - 3 * s, lens_e[4])
         )
         eye = eye * (1 - 0.15 * ring)
-    for g in p.glints:
+    cr = None if p.closed else p.corneal_reflection()
+    if cr is not None:
+        # hidden under a lid or off the image: not drawn, no truth
+        i = int(np.clip(round(cr[0]), 0, w - 1))
+        inside = 0 <= cr[0] <= w - 1 and 0 <= cr[1] <= h - 1
+        in_opening = up[i] + 0.5 < cr[1] < low[i] - 0.5 and abs(cr[0] - p.eye_x) < p.opening_half_width_px
+        if not (inside and in_opening):
+            cr = None
+    spots = list(p.glints)
+    if cr is not None:
+        spots.insert(0, Glint(cr[0], cr[1], p.led_glint_radius_px, p.led_glint_level))
+    for g in spots:
         d2 = (xs - g.x) ** 2 + (ys - g.y) ** 2
         spot = np.clip(1.2 - np.sqrt(d2) / max(g.radius, 0.5), 0.0, 1.0)
         spot = np.minimum(spot * 3.0, 1.0)
@@ -367,7 +478,8 @@ def render_eye(params: EyeImageParams, rng: np.random.Generator) -> tuple[NDArra
         return image, EyeTruth(nan, nan, nan, nan, nan, 0.0, True)
     visible = float((pupil_cov * opening).sum() / max(pupil_cov.sum(), 1e-9))
     cx, cy, major, minor, angle = pupil_e
-    return image, EyeTruth(cx, cy, major, minor, angle, visible, visible <= 0.0)
+    crx, cry = cr if cr is not None else (math.nan, math.nan)
+    return image, EyeTruth(cx, cy, major, minor, angle, visible, visible <= 0.0, crx, cry)
 
 
 def synthetic_set(
