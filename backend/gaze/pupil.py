@@ -39,6 +39,19 @@ public LPW / Świrski / ExCuSe sets do:
    dark ellipse). ``confidence`` in [0, 1] falls with the share of rays that agree with the
    ellipse, the fit's residual and the contrast; below ``min_confidence`` the result is None.
 
+5. The corneal reflection (issue 14): the glint nearest the pupil, the first Purkinje image of
+   the camera's IR LED (paper 000, sec. II.b: GT3D lights the eyes with "infrared (IR) light LED
+   sources"). It lies on the cornea, within about 1-1.5 iris radii of the pupil's centre, so it
+   is searched in a window around the fitted pupil (``_corneal_reflection``): a white top-hat
+   (the image less its grey opening by a disc a little wider than the largest glint) leaves the
+   small bright spots on whatever background; each spot above ``cr_min_contrast`` is grown in
+   the image itself at half its height above the background, and a spot whose bright region
+   is wider than ``cr_max_diameter_frac`` (a sclera highlight, a reflection off glasses, which
+   the top-hat only nibbles at the edges) is no glint. Of the rest the one nearest the pupil's
+   centre wins; its centre is the intensity-weighted centroid of its top-hat above a third of
+   its peak (sub-pixel; 0-based pixels like the pupil's), its confidence the spot's contrast,
+   roundness and how clearly it is nearer than the next spot. NaN and 0 where none is found.
+
 Pure functions on a grey or BGR uint8 image; no state, no I/O. Lengths in ``PupilParams`` are
 fractions of the image's shorter side or pixels at a 240 px shorter side, scaled with the image,
 so one parameter set serves 320 x 240, 384 x 288 and 640 x 480 cameras. Pixel coordinates are
@@ -48,7 +61,7 @@ so one parameter set serves 320 x 240, 384 x 288 and 640 x 480 cameras. Pixel co
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -94,6 +107,16 @@ class PupilParams:
     # Below this confidence the fit is no pupil (None).
     min_confidence: float = 0.05
     seed: int = 0  # RANSAC's sampling (deterministic)
+    # Corneal reflection (glint): searched within max(cr_search_pupil_radii pupil radii,
+    # cr_search_frac of the shorter side) of the pupil's centre (a glint lies within about
+    # 1-1.5 iris radii of it; an iris of about 12 mm is 2-6 pupil radii, and near-eye cameras
+    # frame it at a fifth to a half of their shorter side); a bright spot wider than
+    # cr_max_diameter_frac of the shorter side is no glint; its peak must stand cr_min_contrast
+    # grey levels above the background around it. cr_search_frac 0: no glint search.
+    cr_search_pupil_radii: float = 3.0
+    cr_search_frac: float = 0.3
+    cr_max_diameter_frac: float = 0.05
+    cr_min_contrast: float = 40.0
 
     def __post_init__(self) -> None:
         def bad(msg: str) -> None:
@@ -130,6 +153,15 @@ class PupilParams:
             bad(f"min_confidence {self.min_confidence}: must be in [0, 1)")
         if not 1 <= self.ransac_iterations <= 1000:
             bad(f"ransac_iterations {self.ransac_iterations}: must be in 1..1000")
+        if not (0.0 <= self.cr_search_pupil_radii <= 20.0 and 0.0 <= self.cr_search_frac <= 1.0):
+            bad(
+                f"glint window {self.cr_search_pupil_radii} pupil radii / {self.cr_search_frac} of the "
+                "shorter side: need 0..20 pupil radii and a fraction in 0..1"
+            )
+        if not 0.005 <= self.cr_max_diameter_frac <= 0.3:
+            bad(f"cr_max_diameter_frac {self.cr_max_diameter_frac}: must be in 0.005..0.3 of the shorter side")
+        if not (math.isfinite(self.cr_min_contrast) and 1.0 <= self.cr_min_contrast < 255.0):
+            bad(f"cr_min_contrast {self.cr_min_contrast}: must be a grey-level difference in 1..255")
 
 
 def check_roi(roi: Roi) -> Roi:
@@ -144,7 +176,10 @@ def check_roi(roi: Roi) -> Roi:
 @dataclass(frozen=True, slots=True)
 class PupilFit:
     """The fitted pupil: centre (0-based px), full axis lengths (px), the major axis's angle
-    (degrees from +x towards +y, image down, in [0, 180)), and the detector's confidence."""
+    (degrees from +x towards +y, image down, in [0, 180)), and the detector's confidence.
+    ``cr_x_px, cr_y_px``: the glint nearest the pupil (the corneal reflection of the camera's
+    LED), its sub-pixel centre in the same pixels, NaN where none was found; ``cr_confidence`` in
+    [0, 1] (0 where none)."""
 
     x_px: float
     y_px: float
@@ -157,6 +192,13 @@ class PupilFit:
     threshold: float = math.nan
     support: float = 0.0
     edge_points: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)
+    cr_x_px: float = math.nan
+    cr_y_px: float = math.nan
+    cr_confidence: float = 0.0
+
+    @property
+    def has_cr(self) -> bool:
+        return math.isfinite(self.cr_x_px) and math.isfinite(self.cr_y_px)
 
     @property
     def diameter_px(self) -> float:
@@ -588,6 +630,11 @@ def detect_pupil(
             best.support,
             None if pts is None else pts + np.array([ox, oy], dtype=np.float64),
         )
+    if params.cr_search_frac > 0 or params.cr_search_pupil_radii > 0:
+        # the glint's window is anchored on the pupil, so it may reach beyond the ROI
+        cr = _corneal_reflection(grey_full, best, params, short_side)
+        if cr is not None:
+            best = replace(best, cr_x_px=cr[0], cr_y_px=cr[1], cr_confidence=cr[2])
     return best
 
 
@@ -696,6 +743,97 @@ def _refine(
         support,
         pts[mask] + np.array([x0, y0], dtype=np.float64),
     )
+
+
+# -- stage 5: the corneal reflection ---------------------------------------------------------------
+def _corneal_reflection(
+    grey: NDArray[Any], fit: PupilFit, params: PupilParams, short_side: int
+) -> tuple[float, float, float] | None:
+    """The glint nearest the pupil's centre: (x, y, confidence) in full-image px, or None."""
+    gh, gw = grey.shape
+    r_pupil = 0.25 * (fit.major_px + fit.minor_px)
+    reach = max(params.cr_search_pupil_radii * r_pupil, params.cr_search_frac * short_side)
+    x0, y0 = max(0, int(fit.x_px - reach)), max(0, int(fit.y_px - reach))
+    x1, y1 = min(gw, int(fit.x_px + reach) + 2), min(gh, int(fit.y_px + reach) + 2)
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return None
+    win = grey[y0:y1, x0:x1]
+    max_d = max(2.0, params.cr_max_diameter_frac * short_side)
+    # the top-hat's square is a little wider than the widest glint, so a glint passes whole (a
+    # square, not a disc: several times faster, and what it lets through of a larger highlight's
+    # rim is caught below, in the image itself)
+    k = int(math.ceil(max_d)) + 2 | 1
+    tophat = cv2.morphologyEx(win, cv2.MORPH_TOPHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
+    _, mask = cv2.threshold(tophat, params.cr_min_contrast - 0.5, 255, cv2.THRESH_BINARY)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return None
+    cx, cy = fit.x_px - x0, fit.y_px - y0
+    boxes = [cv2.boundingRect(c) for c in contours]
+    dist = [math.hypot(bx + 0.5 * (bw - 1) - cx, by + 0.5 * (bh - 1) - cy) for bx, by, bw, bh in boxes]
+    found: tuple[float, float, float] | None = None  # x, y, score
+    d_found = d_next = math.inf
+    for i in sorted(range(len(boxes)), key=dist.__getitem__):
+        if dist[i] > reach:
+            break
+        bx, by, bw, bh = boxes[i]
+        if max(bw, bh) > max_d or bw * bh == 1:  # a lone pixel is noise: optics spread a glint
+            continue
+        if found is not None:
+            # the next spot (its box's centre: it is not grown, which would cost a frame's time)
+            d_next = dist[i]
+            break
+        found = _glint_spot(win, tophat, bx, by, bw, bh, max_d)
+        if found is not None:  # else part of a larger bright region: a highlight, not a glint
+            d_found = math.hypot(found[0] - cx, found[1] - cy)
+    if found is None:
+        return None
+    sx, sy, score = found
+    # how clearly it is the nearest: a second spot about as near makes the choice a guess
+    margin = min(1.0, max(0.0, d_next - d_found) / max(r_pupil, 1.0))
+    confidence = score * (0.5 + 0.5 * margin)
+    return sx + x0, sy + y0, float(min(max(confidence, 0.0), 1.0))
+
+
+def _glint_spot(
+    win: NDArray[Any], tophat: NDArray[Any], bx: int, by: int, bw: int, bh: int, max_d: float
+) -> tuple[float, float, float] | None:
+    """A top-hat spot's centroid (window px) and score in [0, 1]; None when the bright region it
+    belongs to in the image is wider than ``max_d`` (a highlight the top-hat only nibbled)."""
+    wh, ww = win.shape
+    pad = int(math.ceil(max_d))
+    xa, ya = max(0, bx - pad), max(0, by - pad)
+    xb, yb = min(ww, bx + bw + pad), min(wh, by + bh + pad)
+    raw = win[ya:yb, xa:xb]
+    th = tophat[ya:yb, xa:xb]
+    _, t_peak, _, (px, py) = cv2.minMaxLoc(th[by - ya : by - ya + bh, bx - xa : bx - xa + bw])
+    px, py = px + bx - xa, py + by - ya
+    # the bright region in the image itself, at half the spot's height above its background
+    half = float(raw[py, px]) - 0.5 * t_peak
+    _, region = cv2.threshold(raw, half - 0.5, 1, cv2.THRESH_BINARY)
+    _, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(region, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    rx, ry, rw, rh, area = (int(v) for v in st[lab[py, px]])
+    if (rx == 0 and xa > 0) or (ry == 0 and ya > 0) or (rx + rw == raw.shape[1] and xb < ww) or (
+        ry + rh == raw.shape[0] and yb < wh
+    ):
+        return None  # it runs on beyond max_d of the spot
+    width = max(rw, rh)
+    if width > max_d or area > math.pi / 4 * max_d * max_d:
+        return None
+    # intensity-weighted centroid of the top-hat above a third of its peak
+    # within the half-height region's box grown by a pixel (a neighbouring spot adds nothing)
+    ca, cb = max(0, rx - 1), max(0, ry - 1)
+    box = th[cb : ry + rh + 1, ca : rx + rw + 1].astype(np.float32) - np.float32(t_peak / 3.0)
+    m = cv2.moments(np.maximum(box, 0.0))
+    if m["m00"] <= 0.0:
+        return None
+    sx = m["m10"] / m["m00"] + ca + xa
+    sy = m["m01"] / m["m00"] + cb + ya
+    # score: contrast (a glint is near saturation on a dark pupil or iris), roundness, fill
+    ratio = min(rw, rh) / width
+    fill = area / max(1.0, math.pi / 4 * width * width)
+    score = min(1.0, t_peak / 100.0) * math.sqrt(ratio) * min(1.0, fill / 0.6)
+    return sx, sy, score
 
 
 def draw_fit(
