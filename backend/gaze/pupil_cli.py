@@ -5,12 +5,13 @@
 
 Each IMAGE (any format OpenCV reads: .png, .jpg, .bmp, .tif, .pgm...; grey or colour) gets one
 row in OUT.csv, in the order given, under the header
-``image,x_px,y_px,major_px,minor_px,angle_deg,confidence``: ``image`` is the path exactly as
-given; x, y the pupil's centre in 0-based pixels (the top-left pixel's centre is 0, 0); major
-and minor the fitted ellipse's full axis lengths in pixels; angle the major axis's direction in
-degrees from +x towards +y (down), in [0, 180); confidence the detector's own score in [0, 1].
-Where no pupil was found (a closed eye, no dark ellipse) the row has the image and five empty
-cells.
+``image,x_px,y_px,major_px,minor_px,angle_deg,confidence,cr_x_px,cr_y_px``: ``image`` is the
+path exactly as given; x, y the pupil's centre in 0-based pixels (the top-left pixel's centre is
+0, 0); major and minor the fitted ellipse's full axis lengths in pixels; angle the major axis's
+direction in degrees from +x towards +y (down), in [0, 180); confidence the detector's own score
+in [0, 1]; cr_x_px, cr_y_px the centre of the glint nearest the pupil (the corneal reflection of
+the camera's IR LED, issue 14) in the same pixels, empty where none was found. Where no pupil
+was found (a closed eye, no dark ellipse) the row has the image and eight empty cells.
 
 The detector is ``backend.gaze.pupil.detect_pupil`` (paper 000's threshold / morphology /
 connected components / shape filter / least-squares ellipse, made to hold up on other
@@ -43,7 +44,17 @@ from backend.errors import InputDataError
 
 log = logging.getLogger(__name__)
 
-OUTPUT_COLUMNS = ("image", "x_px", "y_px", "major_px", "minor_px", "angle_deg", "confidence")
+OUTPUT_COLUMNS = (
+    "image",
+    "x_px",
+    "y_px",
+    "major_px",
+    "minor_px",
+    "angle_deg",
+    "confidence",
+    "cr_x_px",
+    "cr_y_px",
+)
 
 
 def _fail(msg: str) -> None:
@@ -131,7 +142,7 @@ def run_pupil(
             raise InputDataError(f"{path}: {exc}") from exc
         t_detect += time.perf_counter() - t0
         if fit is None:
-            rows.append((path, "", "", "", "", "", ""))
+            rows.append((path, *("",) * (len(OUTPUT_COLUMNS) - 1)))
             continue
         found += 1
         rows.append(
@@ -143,6 +154,8 @@ def run_pupil(
                 _fmt(fit.minor_px),
                 _fmt(fit.angle_deg, 2),
                 _fmt(fit.confidence),
+                _fmt(fit.cr_x_px) if fit.has_cr else "",
+                _fmt(fit.cr_y_px) if fit.has_cr else "",
             )
         )
     try:
@@ -184,12 +197,13 @@ def _cmd_pupil(args: argparse.Namespace) -> int:
 
 _DESCRIPTION = """\
 Find the pupil in each IMAGE (near-eye infrared, dark pupil) and write one row per image to
-OUT.csv: image,x_px,y_px,major_px,minor_px,angle_deg,confidence.
+OUT.csv: image,x_px,y_px,major_px,minor_px,angle_deg,confidence,cr_x_px,cr_y_px.
 
 x, y: the fitted ellipse's centre in 0-based pixels (the top-left pixel's centre is 0, 0);
 major, minor: its full axis lengths in pixels; angle: the major axis in degrees from +x
-towards +y (down), 0..180; confidence: 0..1. Empty cells where no pupil was found. The image
-column is each path as given."""
+towards +y (down), 0..180; confidence: 0..1; cr_x, cr_y: the centre of the glint nearest the
+pupil (the IR LED's corneal reflection), empty where none was found. Empty cells where no
+pupil was found. The image column is each path as given."""
 
 _EPILOG = """\
 exit status: 0 done; 2 bad input (a missing or unreadable image, a bad option: the message

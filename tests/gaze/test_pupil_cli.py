@@ -1,5 +1,6 @@
 """``vergence pupil IMAGE... --out OUT.csv``: one row per image in the order given, the exact
-header, 0-based centres near the rendered truth, empty cells where no pupil was found; bad
+header, 0-based centres near the rendered truth, the glint's centre (empty where none), empty
+cells where no pupil was found; bad
 input exits 2 naming the file, and writes nothing."""
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import pytest
 
 from backend.gaze import pupil_cli
 from backend.gaze.pupil_cli import main
-from sim.eye_images import EyeImageParams, render_eye
+from sim.eye_images import DEFAULT_LED_MM, EyeImageParams, render_eye
 
-HEADER = ["image", "x_px", "y_px", "major_px", "minor_px", "angle_deg", "confidence"]
+HEADER = ["image", "x_px", "y_px", "major_px", "minor_px", "angle_deg", "confidence", "cr_x_px", "cr_y_px"]
 
 
 def _eye(closed: bool = False, seed: int = 0) -> tuple[np.ndarray, tuple[float, float]]:
@@ -45,16 +46,34 @@ def test_one_row_per_image_in_order_with_empty_cells_for_no_pupil(
     assert main([*images, "--out", "out.csv"]) == 0
     assert "pupil found in 2 of 3 images" in capsys.readouterr().out
     text = (tmp_path / "out.csv").read_text()
-    assert text.startswith("image,x_px,y_px,major_px,minor_px,angle_deg,confidence\n")
+    assert text.startswith("image,x_px,y_px,major_px,minor_px,angle_deg,confidence,cr_x_px,cr_y_px\n")
     rows = _rows(tmp_path / "out.csv")
     assert rows[0] == HEADER
     assert [r[0] for r in rows[1:]] == images  # the paths as given, in the order given
-    assert rows[2] == ["eyes/a_closed.jpg", "", "", "", "", "", ""]
+    assert rows[2] == ["eyes/a_closed.jpg", *[""] * 8]
     for r in (rows[1], rows[3]):
-        x, y, major, minor, angle, conf = map(float, r[1:])
+        x, y, major, minor, angle, conf = map(float, r[1:7])
+        assert r[7:] == ["", ""]  # no LED in these images: no glint
         assert math.hypot(x - tx, y - ty) < 0.5  # 0-based pixel centres
         assert major >= minor > 0 and 0 <= angle < 180 and 0 <= conf <= 1
         assert major == pytest.approx(28.0, abs=1.5)
+
+
+def test_the_glint_columns_give_the_led_reflection_and_stay_empty_without_one(tmp_path: Path) -> None:
+    lit = EyeImageParams(pupil_radius_px=14.0, yaw_deg=10.0, glints=(), led_mm=DEFAULT_LED_MM)
+    img, truth = render_eye(lit, np.random.default_rng(1))
+    assert math.isfinite(truth.cr_x_px)
+    dark, _ = _eye()
+    cv2.imwrite(str(tmp_path / "lit.png"), img)
+    cv2.imwrite(str(tmp_path / "dark.png"), dark)
+    out = tmp_path / "o.csv"
+    assert main([str(tmp_path / "lit.png"), str(tmp_path / "dark.png"), "--out", str(out)]) == 0
+    rows = _rows(out)
+    assert rows[0][-2:] == ["cr_x_px", "cr_y_px"]
+    cr_x, cr_y = float(rows[1][7]), float(rows[1][8])
+    assert math.hypot(cr_x - truth.cr_x_px, cr_y - truth.cr_y_px) < 0.5
+    assert math.hypot(float(rows[1][1]) - truth.x_px, float(rows[1][2]) - truth.y_px) < 0.5
+    assert rows[2][1] != "" and rows[2][7:] == ["", ""]  # a pupil, but no glint
 
 
 def test_threshold_and_roi_options(tmp_path: Path) -> None:
@@ -67,7 +86,7 @@ def test_threshold_and_roi_options(tmp_path: Path) -> None:
     assert math.hypot(float(row[1]) - tx, float(row[2]) - ty) < 0.5
     # an ROI away from the pupil: the row is there with empty cells
     assert main([str(tmp_path / "e.png"), "--out", str(out), "--roi", "0", "0", "40", "40"]) == 0
-    assert _rows(out)[1][1:] == [""] * 6
+    assert _rows(out)[1][1:] == [""] * 8
 
 
 def test_bad_input_exits_2_naming_the_file_and_writes_nothing(
