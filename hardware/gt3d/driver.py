@@ -372,7 +372,17 @@ class Gt3dCameras:
         if fit is None:
             obs = PupilObs.lost()
         else:
-            obs = PupilObs(fit.x_px, fit.y_px, True, fit.confidence, fit.diameter_px)
+            # the glint (the IR LED's corneal reflection) rides along: NaN and 0 where none
+            obs = PupilObs(
+                fit.x_px,
+                fit.y_px,
+                True,
+                fit.confidence,
+                fit.diameter_px,
+                fit.cr_x_px,
+                fit.cr_y_px,
+                fit.cr_confidence,
+            )
         with self._lock:
             st.last_frame, st.last_fit, st.error = frame, fit, error
             assert st.found is not None

@@ -22,14 +22,14 @@ from backend.types import BinocularSample, DeviceHealth, PupilObs
 from hardware import catalogue
 from hardware.gt3d.driver import Gt3dCameras, Options, create
 from hardware.gt3d.pairing import FramePairer
-from sim.eye_images import EyeImageParams, EyeTruth, render_eye
+from sim.eye_images import DEFAULT_LED_MM, EyeImageParams, EyeTruth, render_eye
 from tests.hardware.test_camera_capture import wait_for
 from tests.hardware.video_files import write_video
 
 FPS = 100.0
 
 
-def _eye(seed: int, closed: bool = False, **changes: float) -> tuple[np.ndarray, EyeTruth]:
+def _eye(seed: int, closed: bool = False, **changes: object) -> tuple[np.ndarray, EyeTruth]:
     p = EyeImageParams(pupil_radius_px=14.0, yaw_deg=8.0 * (seed % 3), glints=(), closed=closed, **changes)  # type: ignore[arg-type]
     return render_eye(p, np.random.default_rng(seed))
 
@@ -141,6 +141,27 @@ def test_both_pupils_arrive_paired_stamped_and_near_the_truth(tmp_path: Path) ->
     assert not [n for n in names if n.startswith("GT3D")], names
 
 
+def test_each_sample_carries_the_glint_of_an_eye_lit_by_its_led(tmp_path: Path) -> None:
+    lit_img, lit_truth = _eye(1, led_mm=DEFAULT_LED_MM)  # the LED's corneal reflection
+    dark_img, _ = _eye(2)  # no LED: no glint
+    assert math.isfinite(lit_truth.cr_x_px)
+    device = _device(
+        _video(tmp_path / "l.avi", lit_img), _video(tmp_path / "r.avi", dark_img), loop_files=True
+    )
+    device.open()
+    try:
+        samples = _collect(device, 10)
+        for s in samples:
+            assert s.left.valid and s.left.has_cr
+            # through MJPG, as a PS3 camera sends it
+            assert math.hypot(s.left.cr_x_px - lit_truth.cr_x_px, s.left.cr_y_px - lit_truth.cr_y_px) < 1.0
+            assert 0 < s.left.cr_confidence <= 1
+            assert s.right.valid and not s.right.has_cr
+            assert math.isnan(s.right.cr_x_px) and s.right.cr_confidence == 0.0
+    finally:
+        device.close()
+
+
 def test_a_closed_eye_is_an_invalid_observation_with_nan(tmp_path: Path) -> None:
     open_img, _ = _eye(1)
     closed_img, _ = _eye(3, closed=True)
@@ -153,7 +174,7 @@ def test_a_closed_eye_is_an_invalid_observation_with_nan(tmp_path: Path) -> None
         assert all(s.left.valid for s in samples)
         for s in samples:
             assert not s.right.valid and math.isnan(s.right.x_px) and math.isnan(s.right.y_px)
-            assert s.right.confidence == 0.0
+            assert s.right.confidence == 0.0 and not s.right.has_cr
         assert not any(s.both_valid for s in samples)
     finally:
         device.close()
