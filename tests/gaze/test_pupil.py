@@ -1,7 +1,8 @@
 """The pupil detector (paper 000, section II.b: threshold, erosion and dilation, connected
 components, shape filter, least-squares ellipse) on synthetic near-eye IR images from
 ``sim.eye_images`` with known pupil ellipses: centre error, lids over the pupil, glints on its
-edge, closed eyes, image sizes, ROI and parameter checks. And the renderer's own promises."""
+edge, closed eyes, image sizes, ROI and parameter checks; the glint nearest the pupil (the
+camera LED's corneal reflection). And the renderer's own promises, its physical glint too."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from backend.gaze.pupil import PupilFit, PupilParams, detect_pupil, draw_fit
-from sim.eye_images import EyeImageParams, EyeTruth, Glint, render_eye, synthetic_set
+from sim.eye_images import DEFAULT_LED_MM, EyeImageParams, EyeTruth, Glint, render_eye, synthetic_set
 
 
 def _err(fit: PupilFit, truth: EyeTruth) -> float:
@@ -78,6 +79,48 @@ def test_renderer_sizes_closed_eyes_and_bad_params() -> None:
         _clean(pupil_radius_px=50.0, iris_radius_px=40.0)
     with pytest.raises(ValueError, match=">= 16"):
         _clean(width=8)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def test_the_rendered_glint_obeys_the_law_of_reflection_on_the_corneal_sphere() -> None:
+    for led, yaw, pitch in ((DEFAULT_LED_MM, 12.0, -6.0), ((-20.0, 8.0, 35.0), -20.0, 10.0)):
+        p = _clean(led_mm=led, yaw_deg=yaw, pitch_deg=pitch)
+        gx, gy = p.corneal_reflection() or (math.nan, math.nan)
+        # back to mm on the sphere (the orthographic camera loses z: the visible half's z)
+        ppm = p.px_per_mm()
+        assert ppm == pytest.approx(p.pupil_sphere_radius_px / 10.5)
+        centre = 5.3 * np.array(p.gaze())
+        x, y = (gx - p.eye_x) / ppm, (gy - p.eye_y) / ppm
+        z = centre[2] + math.sqrt(7.8**2 - (x - centre[0]) ** 2 - (y - centre[1]) ** 2)
+        point = np.array([x, y, z])
+        normal = _unit(point - centre)
+        to_led, to_camera = _unit(np.array(led) - point), np.array([0.0, 0.0, 1.0])
+        # the normal bisects the directions to the LED and to the camera
+        assert np.allclose(normal, _unit(to_led + to_camera), atol=1e-6)
+        img, truth = _render(p)
+        assert (truth.cr_x_px, truth.cr_y_px) == pytest.approx((gx, gy))
+        assert img[int(round(gy)), int(round(gx))] > 200  # drawn there
+    # a far LED on the camera's axis is mirrored where the normal faces the camera: straight in
+    # front of the cornea's centre, whichever way the eye looks
+    frontal = _clean(led_mm=(0.0, 0.0, 1e6), yaw_deg=20.0, pitch_deg=0.0)
+    cr = frontal.corneal_reflection()
+    assert cr is not None
+    centre_x = frontal.eye_x + 5.3 * frontal.px_per_mm() * math.sin(math.radians(20.0))
+    assert cr == pytest.approx((centre_x, frontal.eye_y), abs=1e-4)
+    # pupil minus glint grows with the eye's rotation (why glints help)
+    still, turned = _clean(led_mm=DEFAULT_LED_MM, yaw_deg=0.0), _clean(led_mm=DEFAULT_LED_MM, yaw_deg=20.0)
+    d0 = still.pupil_ellipse()[0] - (still.corneal_reflection() or (math.nan,))[0]
+    d1 = turned.pupil_ellipse()[0] - (turned.corneal_reflection() or (math.nan,))[0]
+    assert d0 == pytest.approx(0.0, abs=1e-9) and d1 > 10.0
+    # no LED, a closed eye, or a reflection beyond the limbus: no glint in the truth
+    assert math.isnan(_render(_clean())[1].cr_x_px)
+    assert math.isnan(_render(_clean(led_mm=DEFAULT_LED_MM, closed=True))[1].cr_x_px)
+    assert _clean(led_mm=(0.0, 60.0, 20.0), iris_radius_px=20.0).corneal_reflection() is None
+    with pytest.raises(ValueError, match="led_mm"):
+        _clean(led_mm=(0.0, 0.0, 5.0))  # inside the cornea
 
 
 # -- the detector on the synthetic set ----------------------------------------------------------
@@ -176,6 +219,60 @@ def test_other_image_sizes_with_the_same_default_params(size: str, n: int) -> No
     assert float(np.median(errors)) <= 0.5
 
 
+def test_the_led_glint_is_found_to_a_fraction_of_a_pixel_on_a_seeded_set() -> None:
+    # the seeded draw's eyes and LEDs, the random distractor spots left out (the detector
+    # reports the spot nearest the pupil: a distractor nearer than the LED's is its answer)
+    errors, cases = [], 0
+    for _, truth0, p in synthetic_set(80, seed=5):
+        if truth0.closed or math.isnan(truth0.cr_x_px):
+            continue
+        img, truth = _render(replace(p, glints=()), seed=1)
+        fit = detect_pupil(img)
+        if fit is None:
+            continue
+        cases += 1
+        if fit.has_cr:
+            assert 0.0 < fit.cr_confidence <= 1.0
+            errors.append(math.hypot(fit.cr_x_px - truth.cr_x_px, fit.cr_y_px - truth.cr_y_px))
+        else:
+            assert math.isnan(fit.cr_x_px) and fit.cr_confidence == 0.0
+    assert cases >= 40
+    good = [e for e in errors if e <= 1.0]
+    assert len(good) >= 0.85 * cases  # found, within a pixel
+    assert float(np.median(good)) <= 0.2  # sub-pixel: intensity-weighted centroid
+
+
+def test_no_glint_without_one_and_a_highlight_too_large_is_no_glint() -> None:
+    img, _ = _render(_clean())
+    fit = detect_pupil(img)
+    assert fit is not None and not fit.has_cr
+    assert math.isnan(fit.cr_x_px) and math.isnan(fit.cr_y_px) and fit.cr_confidence == 0.0
+    cx, cy = _clean().pupil_ellipse()[:2]
+    # a bright spot 14-34 px across near the pupil (a sclera highlight, a reflection off
+    # glasses) is wider than any glint at 320 x 240 (12 px): none
+    for radius in (6.0, 9.0, 14.0):
+        img, _ = _render(_clean(glints=(Glint(cx + 25.0, cy - 10.0, radius, 245.0),)))
+        fit = detect_pupil(img)
+        assert fit is not None and not fit.has_cr, f"highlight of radius {radius} px"
+    # beside the LED's glint, the glint is still found; and it is the nearest spot that wins
+    lit = _clean(led_mm=DEFAULT_LED_MM)
+    img, truth = _render(replace(lit, glints=(Glint(cx + 30.0, cy - 15.0, 12.0, 245.0),)))
+    fit = detect_pupil(img)
+    assert fit is not None and fit.has_cr
+    assert math.hypot(fit.cr_x_px - truth.cr_x_px, fit.cr_y_px - truth.cr_y_px) < 0.5
+    far = Glint(cx - 40.0, cy + 5.0, 2.0, 250.0)
+    img, truth = _render(replace(lit, glints=(far,)))
+    fit = detect_pupil(img)
+    assert fit is not None and math.hypot(fit.cr_x_px - truth.cr_x_px, fit.cr_y_px - truth.cr_y_px) < 0.5
+    near = Glint(cx + 6.0, cy - 4.0, 2.0, 250.0)
+    img, truth = _render(replace(lit, glints=(near,)))
+    fit = detect_pupil(img)
+    assert fit is not None and math.hypot(fit.cr_x_px - near.x, fit.cr_y_px - near.y) < 0.5
+    # the glint search can be switched off
+    fit = detect_pupil(img, PupilParams(cr_search_frac=0.0, cr_search_pupil_radii=0.0))
+    assert fit is not None and not fit.has_cr
+
+
 def test_bgr_input_roi_and_a_fixed_threshold() -> None:
     img, truth = _render(_clean())
     grey_fit = detect_pupil(img)
@@ -232,6 +329,10 @@ def test_bad_params_and_images_are_refused_with_a_reason() -> None:
         PupilParams(roi=(0, 0, 4, 4))
     with pytest.raises(ValueError, match="auto_levels"):
         PupilParams(auto_levels=())
+    with pytest.raises(ValueError, match="cr_max_diameter_frac"):
+        PupilParams(cr_max_diameter_frac=0.0)
+    with pytest.raises(ValueError, match="glint window"):
+        PupilParams(cr_search_frac=2.0)
     img = np.zeros((240, 320), np.uint8)
     with pytest.raises(ValueError, match="uint8"):
         detect_pupil(img.astype(np.float32))
