@@ -14,6 +14,15 @@ for an image without a visible pupil) -- the layout ``vergence pupil`` writes, s
 output file serves as ground truth. (LPW, Świrski and ExCuSe ship their own formats: convert
 them to this one; note ExCuSe's centres are 1-based.)
 
+The glint (issue 14): the camera LED's corneal reflection, rendered by the law of reflection
+(``sim.eye_images``), against the glint ``detect_pupil`` reports on images where the pupil was
+found: found within 2 px of the LED's reflection, reported elsewhere (another spot: the set's
+random distractor glints, often nearer the pupil than the LED's, or a bright gap), or none;
+the centre error (median / p95 px) of those within 2 px; the same share on the images where the
+LED's reflection is the spot nearest the pupil's centre (what the detector is asked to return);
+and glints reported where none of the LED's is visible (most are distractors). ``truth.csv``
+of ``--real`` may add ``cr_x_px,cr_y_px`` (empty: none visible).
+
 ``--stress N`` (default 150): the same at 320 x 240 under harder conditions, one at a time (low
 contrast, noise, uneven light, defocus, motion blur, dark lashes and mascara, JPEG): where the
 detector stands on images unlike our own.
@@ -36,7 +45,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -44,10 +53,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.gaze.pupil import PupilParams, detect_pupil
-from sim.eye_images import SIZES, EyeImageParams, render_eye, synthetic_set
+from sim.eye_images import SIZES, EyeImageParams, EyeTruth, render_eye, synthetic_set
 
 TARGET_MEDIAN_PX = 0.5
 TARGET_MS = 2.0
+CR_OK_PX = 2.0  # a reported glint this near the LED's reflection is it
 
 
 @dataclass(frozen=True)
@@ -56,6 +66,9 @@ class Case:
     x: float  # NaN: no pupil
     y: float
     visible: float  # share of the pupil not under a lid (1 for real images with a pupil)
+    cr_x: float = math.nan  # the LED's glint (NaN: none visible)
+    cr_y: float = math.nan
+    cr_nearest: bool = False  # the LED's glint is the spot nearest the pupil's centre
 
 
 @dataclass(frozen=True)
@@ -70,6 +83,14 @@ class Result:
     clear_open: int
     clear_found: int
     ms: NDArray[np.float64]
+    cr_cases: int = 0  # the pupil found and the LED's glint visible
+    cr_ok: int = 0  # a glint reported within CR_OK_PX of it
+    cr_elsewhere: int = 0
+    cr_errors: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    cr_nearest_cases: int = 0
+    cr_nearest_ok: int = 0
+    cr_absent: int = 0  # the pupil found, no LED glint visible
+    cr_reported_absent: int = 0
 
 
 def _pin_one_core() -> str:
@@ -94,11 +115,14 @@ def _load() -> str:
         return "uptime not available"
 
 
+def _case(img: NDArray[np.uint8], t: EyeTruth, p: EyeImageParams) -> Case:
+    d_cr = math.hypot(t.cr_x_px - t.x_px, t.cr_y_px - t.y_px)
+    nearest = math.isfinite(d_cr) and all(math.hypot(g.x - t.x_px, g.y - t.y_px) > d_cr for g in p.glints)
+    return Case(img, t.x_px, t.y_px, t.visible_fraction if not t.closed else 0.0, t.cr_x_px, t.cr_y_px, nearest)
+
+
 def synthetic_cases(n: int, seed: int, size: tuple[int, int]) -> list[Case]:
-    return [
-        Case(img, t.x_px, t.y_px, t.visible_fraction if not t.closed else 0.0)
-        for img, t, _ in synthetic_set(n, seed, size)
-    ]
+    return [_case(img, t, p) for img, t, p in synthetic_set(n, seed, size)]
 
 
 # Harder conditions than the default draw, each on top of it: what other people's cameras show
@@ -129,7 +153,7 @@ def stress_cases(kind: str, n: int, seed: int) -> list[Case]:
         if kind.startswith("JPEG"):
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 30])
             img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE), np.uint8)
-        out.append(Case(img, t.x_px, t.y_px, t.visible_fraction if not t.closed else 0.0))
+        out.append(_case(img, t, p))
     return out
 
 
@@ -148,8 +172,10 @@ def real_cases(folder: str) -> list[Case]:
                 raise SystemExit(f"--real: {root / row['image']} is not a readable image")
             img = np.asarray(raw, np.uint8)
             x, y = row.get("x_px", ""), row.get("y_px", "")
+            gx, gy = (row.get("cr_x_px") or "").strip(), (row.get("cr_y_px") or "").strip()
+            cr = (float(gx), float(gy)) if gx and gy else (math.nan, math.nan)
             if x.strip() and y.strip():
-                cases.append(Case(img, float(x), float(y), 1.0))
+                cases.append(Case(img, float(x), float(y), 1.0, *cr, math.isfinite(cr[0])))
             else:
                 cases.append(Case(img, math.nan, math.nan, 0.0))
     if not cases:
@@ -160,6 +186,8 @@ def real_cases(folder: str) -> list[Case]:
 def evaluate(name: str, cases: Sequence[Case], params: PupilParams, repeats: int = 3) -> Result:
     errors, clear_errors, ms = [], [], []
     n_open = n_closed = found = false = clear_open = clear_found = 0
+    cr = {"cases": 0, "ok": 0, "elsewhere": 0, "nearest_cases": 0, "nearest_ok": 0, "absent": 0, "rep": 0}
+    cr_errors = []
     for c in cases:
         best = math.inf
         fit = None
@@ -178,6 +206,20 @@ def evaluate(name: str, cases: Sequence[Case], params: PupilParams, repeats: int
         if fit is None:
             continue
         found += 1
+        if math.isfinite(c.cr_x):
+            cr["cases"] += 1
+            cr["nearest_cases"] += c.cr_nearest
+            if fit.has_cr:
+                e_cr = math.hypot(fit.cr_x_px - c.cr_x, fit.cr_y_px - c.cr_y)
+                if e_cr <= CR_OK_PX:
+                    cr["ok"] += 1
+                    cr["nearest_ok"] += c.cr_nearest
+                    cr_errors.append(e_cr)
+                else:
+                    cr["elsewhere"] += 1
+        else:
+            cr["absent"] += 1
+            cr["rep"] += fit.has_cr
         e = math.hypot(fit.x_px - c.x, fit.y_px - c.y)
         errors.append(e)
         if clear:
@@ -194,6 +236,14 @@ def evaluate(name: str, cases: Sequence[Case], params: PupilParams, repeats: int
         clear_open,
         clear_found,
         np.array(ms),
+        cr["cases"],
+        cr["ok"],
+        cr["elsewhere"],
+        np.array(cr_errors),
+        cr["nearest_cases"],
+        cr["nearest_ok"],
+        cr["absent"],
+        cr["rep"],
     )
 
 
@@ -218,6 +268,26 @@ def row(r: Result) -> str:
     return (
         f"| {r.name} | {r.n_open} | {found} | {_q(r.errors, 50)} / {_q(r.errors, 90)} / {_q(r.errors, 99)} "
         f"| {clear} | {false} | {_q(r.ms, 50)} / {_q(r.ms, 99)} |"
+    )
+
+
+CR_HEAD = (
+    "| set | pupil found, LED glint visible | glint within 2 px | elsewhere | none "
+    "| error median / p95 px | LED glint nearest the pupil: within 2 px | no LED glint: one reported |"
+    "\n|---|---|---|---|---|---|---|---|"
+)
+
+
+def cr_row(r: Result) -> str:
+    def share(k: int, n: int) -> str:
+        return f"{k} ({100 * k / n:.1f} %)" if n else "n/a"
+
+    none = r.cr_cases - r.cr_ok - r.cr_elsewhere
+    return (
+        f"| {r.name} | {r.cr_cases} | {share(r.cr_ok, r.cr_cases)} | {share(r.cr_elsewhere, r.cr_cases)} "
+        f"| {share(none, r.cr_cases)} | {_q(r.cr_errors, 50)} / {_q(r.cr_errors, 95)} "
+        f"| {share(r.cr_nearest_ok, r.cr_nearest_cases)} of {r.cr_nearest_cases} "
+        f"| {share(r.cr_reported_absent, r.cr_absent)} of {r.cr_absent} |"
     )
 
 
@@ -261,6 +331,10 @@ def main(argv: list[str] | None = None) -> int:
     print(HEAD)
     for r in results:
         print(row(r))
+    print("\nGlint (the camera LED's corneal reflection; on images where the pupil was found):\n")
+    print(CR_HEAD)
+    for r in results:
+        print(cr_row(r))
     if stress:
         print("\nHarder conditions (same draw, one thing made worse; timed once per frame):\n")
         print(HEAD)
