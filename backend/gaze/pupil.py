@@ -43,14 +43,15 @@ public LPW / Świrski / ExCuSe sets do:
    the camera's IR LED (paper 000, sec. II.b: GT3D lights the eyes with "infrared (IR) light LED
    sources"). It lies on the cornea, within about 1-1.5 iris radii of the pupil's centre, so it
    is searched in a window around the fitted pupil (``_corneal_reflection``): a white top-hat
-   (the image less its grey opening by a disc a little wider than the largest glint) leaves the
-   small bright spots on whatever background; each spot above ``cr_min_contrast`` is grown in
+   (the image less its grey opening by a square a little wider than the largest glint) leaves
+   the small bright spots on whatever background; each spot above ``cr_min_contrast`` is grown in
    the image itself at half its height above the background, and a spot whose bright region
    is wider than ``cr_max_diameter_frac`` (a sclera highlight, a reflection off glasses, which
    the top-hat only nibbles at the edges) is no glint. Of the rest the one nearest the pupil's
    centre wins; its centre is the intensity-weighted centroid of its top-hat above a third of
    its peak (sub-pixel; 0-based pixels like the pupil's), its confidence the spot's contrast,
-   roundness and how clearly it is nearer than the next spot. NaN and 0 where none is found.
+   roundness and how clearly it is nearer than the next spot (halved when another spot is as
+   near). NaN and 0 where none is found. About 0.15 ms a 320 x 240 frame (BENCHMARKS.md).
 
 Pure functions on a grey or BGR uint8 image; no state, no I/O. Lengths in ``PupilParams`` are
 fractions of the image's shorter side or pixels at a 240 px shorter side, scaled with the image,
