@@ -23,8 +23,9 @@ noisy (measured in ``benchmarks/bench_calibration.py``). The head moves slowly i
 is smoothed over ``time_constant_s`` (a causal exponential average, the same live and in
 files) and only that is taken out of the pupils; the gaze model keeps the pupils' precision.
 
-Frames without a glint keep the last head estimate; before the first glint it is zero (the
-head where it was, on average, during the calibration).
+Frames without a glint, and frames whose pupil-glint vector lies outside what the calibration
+saw (where the quadratic would extrapolate), keep the last head estimate; before the first
+usable frame it is zero (the head where it was, on average, during the calibration).
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ FloatArray = NDArray[np.float64]
 DEFAULT_TIME_CONSTANT_S = 1.0
 # Frames with both features needed per eye to learn g (6 coefficients per coordinate).
 MIN_GLINT_FRAMES = 50
+# Widening of the calibrated box of pupil-glint vectors, per side, as a share of its size.
+_BOX_MARGIN = 0.05
 
 
 def _basis(v: FloatArray) -> FloatArray:
@@ -64,13 +67,20 @@ class GlintHeadCorrection:
 
     coef_left: FloatArray  # (6, 2): basis(P - G) @ coef = expected glint [px]
     coef_right: FloatArray  # (6, 2)
+    # Per eye, the box of pupil-glint vectors the calibration saw, widened by _BOX_MARGIN of
+    # its size per side ((2, 2): rows min, max; columns x, y). Outside it the quadratic is an
+    # extrapolation: such a frame says nothing reliable about the head and is not used.
+    box_left: FloatArray
+    box_right: FloatArray
     time_constant_s: float = DEFAULT_TIME_CONSTANT_S
 
     def __post_init__(self) -> None:
-        for name in ("coef_left", "coef_right"):
+        for name, shape in (("coef_left", (6, 2)), ("coef_right", (6, 2)), ("box_left", (2, 2)), ("box_right", (2, 2))):
             a = np.asarray(getattr(self, name))
-            if a.shape != (6, 2) or not np.all(np.isfinite(a)):
-                raise CalibrationError(f"the glint correction's {name} must be 6 x 2 finite numbers")
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise CalibrationError(
+                    f"the glint correction's {name} must be {shape[0]} x {shape[1]} finite numbers; fit a new calibration"
+                )
         if not self.time_constant_s > 0:
             raise CalibrationError(f"the glint correction's time constant must be > 0 s, got {self.time_constant_s}")
 
@@ -82,7 +92,7 @@ class GlintHeadCorrection:
         right_cr_px: FloatArray,
         time_constant_s: float = DEFAULT_TIME_CONSTANT_S,
     ) -> GlintHeadCorrection:
-        coefs = []
+        coefs, boxes = [], []
         for eye, p, g in (("left", left_xy_px, left_cr_px), ("right", right_xy_px, right_cr_px)):
             p = np.asarray(p, dtype=np.float64)
             g = np.asarray(g, dtype=np.float64)
@@ -92,15 +102,25 @@ class GlintHeadCorrection:
                     f"only {int(ok.sum())} frames have both the {eye} pupil and its glint (need "
                     f"{MIN_GLINT_FRAMES}); check the {eye} eye camera's LED, or calibrate on pupils alone"
                 )
-            coef, *_ = np.linalg.lstsq(_basis(p[ok] - g[ok]), g[ok], rcond=None)
+            v = p[ok] - g[ok]
+            coef, *_ = np.linalg.lstsq(_basis(v), g[ok], rcond=None)
             coefs.append(np.asarray(coef, dtype=np.float64))
-        return GlintHeadCorrection(coefs[0], coefs[1], time_constant_s)
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            pad = _BOX_MARGIN * (hi - lo)
+            boxes.append(np.vstack([lo - pad, hi + pad]))
+        return GlintHeadCorrection(coefs[0], coefs[1], boxes[0], boxes[1], time_constant_s)
 
     def head_shift_px(self, eye: int, pupil: FloatArray, glint: FloatArray) -> FloatArray:
         """Per-frame head shift [px] (n, 2) seen by one eye's camera (0 left, 1 right); NaN rows
         where either feature is missing."""
         coef = self.coef_left if eye == 0 else self.coef_right
-        return np.asarray(glint - _basis(pupil - glint) @ coef, dtype=np.float64)
+        box = self.box_left if eye == 0 else self.box_right
+        v = pupil - glint
+        h = np.asarray(glint - _basis(v) @ coef, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            outside = np.any((v < box[0]) | (v > box[1]), axis=1)
+        h[outside] = np.nan
+        return h
 
     def correct(
         self,
@@ -127,7 +147,12 @@ class GlintHeadCorrection:
         return LiveGlintCorrection(self)
 
     def to_arrays(self) -> dict[str, FloatArray]:
-        return {"cr_coef_left": self.coef_left, "cr_coef_right": self.coef_right}
+        return {
+            "cr_coef_left": self.coef_left,
+            "cr_coef_right": self.coef_right,
+            "cr_box_left": self.box_left,
+            "cr_box_right": self.box_right,
+        }
 
 
 def _causal_average(t: FloatArray, h: FloatArray, tau_s: float) -> FloatArray:
@@ -166,6 +191,10 @@ class LiveGlintCorrection:
             (tuple(float(v) for v in c[:, 0]), tuple(float(v) for v in c[:, 1]))
             for c in (correction.coef_left, correction.coef_right)
         )
+        self._box = tuple(
+            (float(b[0, 0]), float(b[1, 0]), float(b[0, 1]), float(b[1, 1]))
+            for b in (correction.box_left, correction.box_right)
+        )
         self._state: list[tuple[float, float] | None] = [None, None]
         self._t_last: list[float] = [0.0, 0.0]
 
@@ -183,6 +212,9 @@ class LiveGlintCorrection:
             state = None
         cx, cy = self._coef[eye]
         vx, vy = px - gx, py - gy
+        x0, x1, y0, y1 = self._box[eye]
+        if not (x0 <= vx <= x1 and y0 <= vy <= y1):
+            return state if state is not None else (0.0, 0.0)  # beyond what was calibrated
         xx, xy, yy = vx * vx, vx * vy, vy * vy
         hx = gx - (cx[0] + cx[1] * vx + cx[2] * vy + cx[3] * xx + cx[4] * xy + cx[5] * yy)
         hy = gy - (cy[0] + cy[1] * vx + cy[2] * vy + cy[3] * xx + cy[4] * xy + cy[5] * yy)

@@ -676,6 +676,8 @@ def load_model(data: bytes) -> GPCalibration | PolynomialCalibration | GlintCorr
     correction = GlintHeadCorrection(
         storage.require(arrays, "cr_coef_left", (6, 2)),
         storage.require(arrays, "cr_coef_right", (6, 2)),
+        storage.require(arrays, "cr_box_left", (2, 2)),
+        storage.require(arrays, "cr_box_right", (2, 2)),
         float(meta.get("cr_time_constant_s", DEFAULT_TIME_CONSTANT_S)),
     )
     return GlintCorrected(base, correction)

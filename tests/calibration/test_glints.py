@@ -156,3 +156,17 @@ def test_a_correction_with_too_few_glint_frames_says_which_eye() -> None:
     none = np.full_like(g, np.nan)
     with pytest.raises(CalibrationError, match="right eye camera"):
         GlintHeadCorrection.fit(p, p, g, none)
+
+
+def test_a_frame_beyond_the_calibrated_range_does_not_move_the_head_estimate(session) -> None:  # type: ignore[no-untyped-def]
+    data, val, _windows = session
+    _corrected, correction = with_inputs(data, "pupil+cr")
+    assert correction is not None
+    live = correction.live()
+    s = val[len(val) // 2]
+    before = live.shift(0, s.t_s, s.left.x_px, s.left.y_px, s.left.cr_x_px, s.left.cr_y_px)
+    # A glint 40 px from where any calibration frame had it: the quadratic would extrapolate.
+    after = live.shift(0, s.t_s + 0.01, s.left.x_px, s.left.y_px, s.left.cr_x_px + 40.0, s.left.cr_y_px)
+    assert after == before
+    far = np.array([[s.left.x_px, s.left.y_px]]), np.array([[s.left.cr_x_px + 40.0, s.left.cr_y_px]])
+    assert np.all(np.isnan(correction.head_shift_px(0, *far)))
