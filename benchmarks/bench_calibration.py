@@ -41,6 +41,7 @@ from backend.calibration.evaluation import (
 from backend.calibration.model import (
     CalibrationData,
     FitOptions,
+    GlintCorrected,
     GPCalibration,
     fit_calibration,
     fit_points,
@@ -241,6 +242,21 @@ def bench_latency(
         return float(ts.mean() * 1e6), float(np.median(ts) * 1e6), float(np.percentile(ts, 99) * 1e6)
 
     res["ours predict_one (mean+sd, 3 outputs, low-rank)"] = timed(model.predict_one, samples)
+    if session.val_left_cr is not None and session.val_right_cr is not None:
+        # Issue 14: the same model behind the glint head correction, on samples with glints.
+        data, correction = with_inputs(session.data, "pupil+cr")
+        if correction is not None:
+            glint_model = GlintCorrected(model, correction)
+            lcr, rcr = session.val_left_cr, session.val_right_cr
+            with_cr = [
+                BinocularSample(
+                    float(session.val_t_s[i]),
+                    PupilObs(*session.val_left[i], True, 1.0, math.nan, *lcr[i], 0.9),
+                    PupilObs(*session.val_right[i], True, 1.0, math.nan, *rcr[i], 0.9),
+                )
+                for i in idx
+            ]
+            res["ours predict_one with glint head correction"] = timed(glint_model.predict_one, with_cr)
     # scikit-learn on the same hyperparameters and training data (the residual GPs).
     assert model.hyperparameters is not None
     sks = []

@@ -269,6 +269,7 @@ class GPCalibration:
         )
         self._offset_xy = (float(self._offset[0]), float(self._offset[1]))
         self._drift_var = None if parts.drift_var is None else np.asarray(parts.drift_var, dtype=np.float64)
+        self._box_lo, self._box_hi, self._extrap_cm = _extrapolation_box(parts)
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -329,7 +330,11 @@ class GPCalibration:
         if self._drift_var is not None:
             sd_t = np.sqrt(sd_t**2 + self._drift_var)
         mean[ok] = self._p.transform.inverse(t)
-        sd[ok] = self._p.transform.inverse_sd(t, sd_t)
+        sd_xyz = self._p.transform.inverse_sd(t, sd_t)
+        beyond = _beyond_box(z, self._box_lo, self._box_hi)
+        if np.any(beyond > 0):
+            sd_xyz = np.sqrt(sd_xyz**2 + (beyond[:, None] * self._extrap_cm[None, :]) ** 2)
+        sd[ok] = sd_xyz
         return mean, sd
 
     def predict_one(self, sample: BinocularSample) -> GazePoint | None:
@@ -396,6 +401,14 @@ class GPCalibration:
             # Delta method, as OutputTransform.inverse_sd.
             var = (d * sd_t[0] * b1) ** 2 + (d * sd_t[1] * b2) ** 2 + (d * d * sd_t[2] * ray) ** 2
             sd = np.sqrt(var)
+        lo, hi = self._box_lo, self._box_hi
+        d2 = 0.0
+        for zi, a, b in ((z0, lo[0], hi[0]), (z1, lo[1], hi[1]), (z2, lo[2], hi[2]), (z3, lo[3], hi[3])):
+            e = a - zi if zi < a else zi - b if zi > b else 0.0
+            d2 += e * e
+        if d2 > 0.0:  # beyond what the calibration saw: the uncertainty grows with the distance
+            d = math.sqrt(d2)
+            sd = np.sqrt(sd * sd + (d * self._extrap_cm) ** 2)
         return GazePoint(
             sample.t_s,
             Vec3(float(xyz[0]), float(xyz[1]), float(xyz[2])),
@@ -484,6 +497,48 @@ class GPCalibration:
             raise CalibrationError(
                 f"the calibration file's metadata is incomplete or corrupt ({exc!r}); fit a new one"
             ) from exc
+
+
+# The calibrated box of GP inputs is widened by this share of its size per side before a
+# prediction counts as an extrapolation (the training points are a path, not a filled box).
+_BOX_MARGIN = 0.05
+# Growth of the sd beyond the box, per standardised input unit, when it cannot be measured
+# from the training points (the per-eye basis needs the pupils, which are not stored) [cm]:
+# the order of the work volume's size (~40 cm) over the inputs' spread (~4 sd).
+_DEFAULT_EXTRAPOLATION_CM = 10.0
+
+
+def _extrapolation_box(parts: _GPParts) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The calibrated box of GP inputs (widened) and how fast the sd grows beyond it [cm per
+    standardised input unit, per output axis].
+
+    Paper 000's GP says how well the data cover a point only through its kernel, whose
+    predictive sd saturates at the prior level far from the data while the parametric mean
+    keeps extrapolating: depth from near-parallel vergence blew up to 215 cm with a 31 cm sd,
+    and 6.8 cm off with a 0.5 cm sd (issue 14). Outside the box the sd therefore also grows
+    linearly with the distance, at the calibration's own rate: the span of its targets per
+    span of its inputs. That rate is the mean function's typical slope, so an estimate
+    extrapolated by d input units may be off by about d times it.
+    """
+    z = np.asarray(parts.z_train, dtype=np.float64)
+    lo, hi = z.min(axis=0), z.max(axis=0)
+    width = np.maximum(hi - lo, 1e-9)
+    pad = _BOX_MARGIN * width
+    rate = np.full(3, _DEFAULT_EXTRAPOLATION_CM)
+    if parts.basis != "per_eye" and z.shape[0] >= 2:
+        dummy = np.zeros((z.shape[0], 2))
+        t = parts.features.design(parts.basis, dummy, dummy, z) @ parts.coef + parts.residual
+        xyz = parts.transform.inverse(t)
+        span = np.nanmax(xyz, axis=0) - np.nanmin(xyz, axis=0)
+        if np.all(np.isfinite(span)) and np.all(span > 0):
+            rate = span / float(np.mean(width))
+    return lo - pad, hi + pad, np.asarray(rate, dtype=np.float64)
+
+
+def _beyond_box(z: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Euclidean distance of each row of ``z`` from the box [lo, hi] (0 inside)."""
+    excess = np.maximum(lo - z, 0.0) + np.maximum(z - hi, 0.0)
+    return np.asarray(np.sqrt(np.sum(excess * excess, axis=1)), dtype=np.float64)
 
 
 class Recentred:

@@ -170,3 +170,32 @@ def test_a_frame_beyond_the_calibrated_range_does_not_move_the_head_estimate(ses
     assert after == before
     far = np.array([[s.left.x_px, s.left.y_px]]), np.array([[s.left.cr_x_px + 40.0, s.left.cr_y_px]])
     assert np.all(np.isnan(correction.head_shift_px(0, *far)))
+
+
+def test_inputs_beyond_what_the_calibration_saw_get_an_sd_the_safety_gate_refuses(session) -> None:  # type: ignore[no-untyped-def]
+    """Issue 14 part 6: outside the calibrated inputs the GP's own sd saturates while its mean
+    extrapolates; the sd now grows with the distance, live and in files alike."""
+    data, val, _windows = session
+    model = fit_calibration(data, "gp", rng=np.random.default_rng(0))
+    _t, lv, rv, _lc, _rc = _arrays(val)
+    ok = np.all(np.isfinite(lv), axis=1) & np.all(np.isfinite(rv), axis=1)
+    _m, sd_in = model.predict(lv[ok], rv[ok])
+    assert np.median(np.linalg.norm(sd_in, axis=1)) < 3.0  # inside: usable
+    # Vergence far beyond the calibration: the eyes 25 px further apart than at the nearest target.
+    far_l, far_r = lv[ok][:50] + [12.5, 0.0], rv[ok][:50] - [12.5, 0.0]
+    _m, sd_far = model.predict(far_l, far_r)
+    assert np.all(np.linalg.norm(sd_far, axis=1) > 3.0), np.linalg.norm(sd_far, axis=1)
+    s = val[np.flatnonzero(ok)[0]]
+    live = model.predict_one(
+        BinocularSample(
+            s.t_s,
+            PupilObs(s.left.x_px + 12.5, s.left.y_px, True),
+            PupilObs(s.right.x_px - 12.5, s.right.y_px, True),
+        )
+    )
+    batch_m, batch_sd = model.predict(
+        np.array([[s.left.x_px + 12.5, s.left.y_px]]), np.array([[s.right.x_px - 12.5, s.right.y_px]]), exact=False
+    )
+    assert live is not None and live.sd_norm_cm > 3.0
+    np.testing.assert_allclose(tuple(live.sd_cm), batch_sd[0], rtol=1e-6)
+    np.testing.assert_allclose(tuple(live.xyz_cm), batch_m[0], atol=1e-6)
