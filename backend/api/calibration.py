@@ -47,6 +47,9 @@ def get_calibration(calibration_id: int, store: StoreDep) -> dict[str, Any]:
         "baseline": report.get("baseline"),
         "lag_s": report.get("lag_s"),
         "points": report.get("points"),
+        # What the model maps (issue 14): "pupil" or "pupil+cr" (with glints; older reports: pupil).
+        "inputs": report.get("inputs", "pupil"),
+        "glint_share": report.get("glint_share"),
         "plots": {"true_vs_predicted": f"{base}/true_vs_predicted.png", "histogram": f"{base}/histogram.png"},
     }
 

@@ -303,6 +303,7 @@ async function showResults(id) {
   metricsTable($("#table-validation"), cal.validation, b ? b.validation : undefined, cal.method);
   $("#result-meta").textContent = `Calibration #${cal.id} · ${METHOD_LABEL[cal.method] || cal.method} · ${fmtDate(cal.created_at)}`;
   $("#result-points").textContent = pointsText(cal);
+  $("#result-inputs").textContent = inputsText(cal);
   renderStatus(cal);
   advice(cal);
   const bust = `?v=${cal.id}`;
@@ -313,6 +314,19 @@ async function showResults(id) {
 }
 
 const plural = (n, one, many) => `${count(n)} ${n === 1 ? one : many}`;
+
+// What the model maps, in the clinician's words: glints (the LED's reflections) let the
+// calibration follow a head that drifts; pupils alone do not.
+export function inputsText(cal) {
+  const share = typeof cal.glint_share === "number" ? `${Math.round(100 * cal.glint_share)} %` : null;
+  if (cal.inputs === "pupil+cr") {
+    return `Inputs: pupils and glints (glints found in ${share ?? "most"} of the frames); head drift is measured by the glints and taken out.`;
+  }
+  if (share !== null && cal.glint_share > 0) {
+    return `Inputs: pupils alone; glints were found in only ${share} of the frames, too few to measure head drift. Check the eye cameras' IR lights.`;
+  }
+  return "Inputs: pupils alone (this tracker reports no glints); keep the head still in the chin rest.";
+}
 
 // Every count of points the page shows, and how each leads to the next: the progress's
 // "accepted" count, the fit's own selection, the outliers it removed, the 70/30 split.

@@ -348,6 +348,8 @@ def create_fake_app(viser_url: str | None = None, calibration_s: float = 6.0) ->
                 "accepted_during_run": world.accepted_during_run[cid], "selected": c["n_points"], "fitted": c["n_points"],
                 "outliers": 2, "used": c["n_points"] - 2, "split_train": 203, "split_test": 87,
             },  # fmt: skip
+            "inputs": "pupil+cr",
+            "glint_share": 0.97,
             "plots": {
                 "true_vs_predicted": f"{api}/calibrations/{cid}/plots/true_vs_predicted.png",
                 "histogram": f"{api}/calibrations/{cid}/plots/histogram.png",

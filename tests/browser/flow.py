@@ -165,6 +165,9 @@ def run_calibration(page: Any, artifacts: Path, prefix: str, timeout_ms: float) 
     counts = page.locator("#result-points").inner_text()
     assert re.sub(r"\D", "", counts.split(" points accepted during the run")[0]) == accepted, (accepted, counts)
     assert "used" in counts and "70/30 split trains on" in counts, counts
+    # Issue 14: the result says what the model maps; the simulated GT3D shows glints.
+    inputs = page.locator("#result-inputs").inner_text()
+    assert re.search(r"pupils and glints \(glints found in \d+ % of the frames\)", inputs), inputs
     for img in ("#plot-tvp", "#plot-hist"):
         page.wait_for_function(
             f"() => document.querySelector('{img}').complete && document.querySelector('{img}').naturalWidth > 0",
