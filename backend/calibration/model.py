@@ -670,7 +670,8 @@ class GlintCorrected:
         # the other eye was seen in it.
         for eye, obs in ((0, sample.left), (1, sample.right)):
             hx, hy = self._live.shift(eye, t, obs.x_px, obs.y_px, obs.cr_x_px, obs.cr_y_px)
-            shifted.append(replace(obs, x_px=obs.x_px - hx, y_px=obs.y_px - hy))
+            # Built directly (dataclasses.replace costs several microseconds on the hot path).
+            shifted.append(PupilObs(obs.x_px - hx, obs.y_px - hy, obs.valid, obs.confidence, obs.diameter_px))
         if not sample.both_valid:
             return None
         return self.model.predict_one(BinocularSample(t, shifted[0], shifted[1]))
