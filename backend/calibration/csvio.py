@@ -1,14 +1,19 @@
 """Reading and writing the calibration CSV files, with messages that say file, line, column.
 
-TRAIN (``vergence calibration fit``): ``t_s,left_x_px,left_y_px,right_x_px,right_y_px,
-target_x_cm,target_y_cm,target_z_cm``, one row per tracker frame; pupil cells are empty
-(or ``nan``) where that eye was not detected; ``t_s`` and the targets are required on
-every row. INPUT (``predict``): the first five of those columns. Column order is free,
-extra columns are ignored, a UTF-8 byte-order mark is accepted. OUTPUT: ``t_s,x_cm,y_cm,
-z_cm,sd_x_cm,sd_y_cm,sd_z_cm``, one row per input row, empty cells where there is no
-prediction (a pupil missing) or no sd (methods without one). Files are written to a
-temporary file in the target directory and renamed into place, so a failure leaves no
-partial output.
+TRAIN (``vergence calibration fit``): ``t_s,left_x_px,left_y_px,right_x_px,right_y_px``,
+then optionally the glint group ``left_cr_x_px,left_cr_y_px,right_cr_x_px,right_cr_y_px``
+and the head pose group ``head_x_cm,head_y_cm,head_z_cm,head_qw,head_qx,head_qy,head_qz``,
+then ``target_x_cm,target_y_cm,target_z_cm``; one row per tracker frame. Pupil and glint
+cells are empty (or ``nan``) where that eye's pupil or glint was not found (both cells of an
+eye or neither); the head pose cells are all filled or all empty on a row, and a filled
+quaternion must be of unit length (within ``QUAT_NORM_TOL``); ``t_s`` and the targets are
+required on every row. A group is all its columns or none of them: a header with some of a
+group's columns is refused, naming the missing ones. INPUT (``predict``): the first five
+columns, and the groups the model was fitted with. Column order is free, extra columns are
+ignored, a UTF-8 byte-order mark is accepted. OUTPUT: ``t_s,x_cm,y_cm,z_cm,sd_x_cm,sd_y_cm,
+sd_z_cm``, one row per input row, empty cells where there is no prediction (a pupil
+missing) or no sd (methods without one). Files are written to a temporary file in the
+target directory and renamed into place, so a failure leaves no partial output.
 """
 
 from __future__ import annotations
@@ -18,10 +23,10 @@ import csv
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,16 +36,27 @@ from backend.errors import InputDataError
 FloatArray = NDArray[np.float64]
 
 PUPIL_COLUMNS = ("left_x_px", "left_y_px", "right_x_px", "right_y_px")
+GLINT_COLUMNS = ("left_cr_x_px", "left_cr_y_px", "right_cr_x_px", "right_cr_y_px")
+HEAD_POSE_COLUMNS = ("head_x_cm", "head_y_cm", "head_z_cm", "head_qw", "head_qx", "head_qy", "head_qz")
 TARGET_COLUMNS = ("target_x_cm", "target_y_cm", "target_z_cm")
 INPUT_COLUMNS = ("t_s", *PUPIL_COLUMNS)
 TRAIN_COLUMNS = (*INPUT_COLUMNS, *TARGET_COLUMNS)
+# The optional column groups, by the name the messages use.
+GLINTS = "glint"
+HEAD_POSE = "head pose"
+GROUP_COLUMNS: dict[str, tuple[str, ...]] = {GLINTS: GLINT_COLUMNS, HEAD_POSE: HEAD_POSE_COLUMNS}
+# A head quaternion whose norm is further than this from 1 is refused (a unit quaternion
+# written with 6 decimals is within 1e-5; a wrong convention or a scaled vector is not).
+QUAT_NORM_TOL = 0.01
+TimeOrder = Literal["strict", "nondecreasing", "any"]
 OUTPUT_COLUMNS = ("t_s", "x_cm", "y_cm", "z_cm", "sd_x_cm", "sd_y_cm", "sd_z_cm")
 _MISSING = ("", "nan", "NaN", "NAN", "NA", "null")
 
 
 @dataclass(frozen=True, eq=False)
 class PupilTable:
-    """Rows of a TRAIN or INPUT file; ``t_text`` keeps each row's t_s as written."""
+    """Rows of a TRAIN or INPUT file; ``t_text`` keeps each row's t_s as written. A group
+    that was not read (absent from the header, or not asked for) is None."""
 
     path: str
     t_s: FloatArray
@@ -49,6 +65,15 @@ class PupilTable:
     right_xy_px: FloatArray
     target_xyz_cm: FloatArray | None
     lines: NDArray[np.int64]  # 1-based line number of each row in the file
+    header: tuple[str, ...] = ()  # the column names as found
+    left_cr_px: FloatArray | None = None  # (n, 2), NaN where no glint
+    right_cr_px: FloatArray | None = None  # (n, 2)
+    head_xyz_cm: FloatArray | None = None  # (n, 3), NaN rows where no head pose
+    head_quat_wxyz: FloatArray | None = None  # (n, 4), unit length or NaN
+
+    def has_columns(self, group: str) -> bool:
+        """Whether the header has every column of ``group`` (read or not)."""
+        return all(c in self.header for c in GROUP_COLUMNS[group])
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -107,15 +132,91 @@ def _parse_number(text: str, path: str, line: int, column: str, allow_missing: b
         raise csv_error(
             path,
             f"{s!r} is not a finite number",
-            "Use finite values (leave a pupil cell empty when the eye was not detected)",
+            "Use finite values (leave a pupil or glint cell empty where it was not found)",
             line,
             column,
         )
     return v
 
 
-def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) -> PupilTable:
-    """Parse a TRAIN (``with_targets``) or INPUT file; ``InputDataError`` on any problem."""
+def _check_groups(
+    path: str, names: Sequence[str], line: int, groups: Collection[str], require: Mapping[str, str]
+) -> list[str]:
+    """The groups of ``groups`` (and ``require``) whose columns the header has; a group with
+    some of its columns and not others, or a required group that is absent, is an error."""
+    present = []
+    for group in (*groups, *(g for g in require if g not in groups)):
+        cols = GROUP_COLUMNS[group]
+        have = [c for c in cols if c in names]
+        if have and len(have) < len(cols):
+            missing = [c for c in cols if c not in names]
+            raise csv_error(
+                path,
+                f"the header has some of the {group} columns ({', '.join(have)}) but not {', '.join(missing)}",
+                f"Give all of {', '.join(cols)}, or none of them",
+                line,
+            )
+        if have:
+            present.append(group)
+        elif group in require:
+            raise csv_error(
+                path, f"the header has none of the {group} columns {', '.join(cols)}", require[group], line
+            )
+    return present
+
+
+def _pair_rule(path: str, line: int, row: FloatArray, columns: Sequence[str], what: str) -> None:
+    """Each eye's two cells are both numbers or both empty."""
+    for eye, (cx, cy) in (("left", (0, 1)), ("right", (2, 3))):
+        if math.isnan(row[cx]) != math.isnan(row[cy]):
+            bad = columns[cy] if math.isnan(row[cy]) else columns[cx]
+            raise csv_error(
+                path,
+                f"the {eye} {what} has one coordinate but not the other",
+                f"Leave both cells empty where the {what} was not found, or fill in both",
+                line,
+                bad,
+            )
+
+
+def _head_rule(path: str, line: int, row: FloatArray) -> None:
+    """A head pose is all seven cells or none, with a unit quaternion."""
+    empty = np.isnan(row)
+    if empty.all():
+        return
+    if empty.any():
+        raise csv_error(
+            path,
+            f"the head pose has {int((~empty).sum())} of its 7 cells filled",
+            "Fill in all of head_x_cm..head_qz, or leave all seven empty where the head was not tracked",
+            line,
+            HEAD_POSE_COLUMNS[int(np.flatnonzero(empty)[0])],
+        )
+    norm = float(np.linalg.norm(row[3:]))
+    if abs(norm - 1.0) > QUAT_NORM_TOL:
+        raise csv_error(
+            path,
+            f"the head quaternion (head_qw, head_qx, head_qy, head_qz) has length {norm:.4g}, not 1",
+            "Write the head orientation as a unit quaternion (w first); check the exporter's rotation format",
+            line,
+        )
+
+
+def read_table(
+    path: str,
+    *,
+    with_targets: bool,
+    time_order: TimeOrder = "any",
+    groups: Collection[str] = (),
+    require: Mapping[str, str] | None = None,
+) -> PupilTable:
+    """Parse a TRAIN (``with_targets``) or INPUT file; ``InputDataError`` on any problem.
+
+    ``groups``: the optional column groups (``GLINTS``, ``HEAD_POSE``) to read where the
+    header has them; ``require``: groups that must be there, each with the advice to give
+    when it is not. Groups not named are not read (their columns are extra columns).
+    ``time_order``: "strict" (t_s increasing), "nondecreasing", or "any".
+    """
     required = TRAIN_COLUMNS if with_targets else INPUT_COLUMNS
     with open_csv_text(path) as fh:
         try:
@@ -148,12 +249,16 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
             f"The header must name {', '.join(required)}",
             header_line,
         )
-    col = {c: names.index(c) for c in required}
+    present = _check_groups(path, names, header_line, groups, require or {})
+    read_glints, read_head = GLINTS in present, HEAD_POSE in present
+    col = {c: names.index(c) for c in names if c}
     data = rows[1:]
     n = len(data)
     t = np.empty(n)
     t_text: list[str] = []
     pupils = np.empty((n, 4))
+    glints = np.empty((n, 4)) if read_glints else None
+    head = np.empty((n, 7)) if read_head else None
     targets = np.empty((n, 3)) if with_targets else None
     lines = np.empty(n, dtype=np.int64)
     for i, (line, cells) in enumerate(data):
@@ -169,31 +274,47 @@ def read_table(path: str, *, with_targets: bool, strictly_increasing_t: bool) ->
         t_text.append(cells[col["t_s"]].strip())
         for k, c in enumerate(PUPIL_COLUMNS):
             pupils[i, k] = _parse_number(cells[col[c]], path, line, c, allow_missing=True)
-        for eye, (cx, cy) in (("left", (0, 1)), ("right", (2, 3))):
-            if math.isnan(pupils[i, cx]) != math.isnan(pupils[i, cy]):
-                bad = PUPIL_COLUMNS[cy] if math.isnan(pupils[i, cy]) else PUPIL_COLUMNS[cx]
-                raise csv_error(
-                    path,
-                    f"the {eye} pupil has one coordinate but not the other",
-                    "Leave both cells of an undetected eye empty, or fill in both",
-                    line,
-                    bad,
-                )
+        _pair_rule(path, line, pupils[i], PUPIL_COLUMNS, "pupil")
+        if glints is not None:
+            for k, c in enumerate(GLINT_COLUMNS):
+                glints[i, k] = _parse_number(cells[col[c]], path, line, c, allow_missing=True)
+            _pair_rule(path, line, glints[i], GLINT_COLUMNS, "glint")
+        if head is not None:
+            for k, c in enumerate(HEAD_POSE_COLUMNS):
+                head[i, k] = _parse_number(cells[col[c]], path, line, c, allow_missing=True)
+            _head_rule(path, line, head[i])
         if targets is not None:
             for k, c in enumerate(TARGET_COLUMNS):
                 targets[i, k] = _parse_number(cells[col[c]], path, line, c, allow_missing=False)
-    if strictly_increasing_t and n > 1:
-        bad_rows = np.flatnonzero(np.diff(t) <= 0)
+    if time_order != "any" and n > 1:
+        step = np.diff(t)
+        bad_rows = np.flatnonzero(step <= 0 if time_order == "strict" else step < 0)
         if bad_rows.size:
             j = int(bad_rows[0]) + 1
-            raise csv_error(
-                path,
-                f"t_s {t_text[j]} does not come after the previous row's {t_text[j - 1]}",
-                "Rows must be in time order with strictly increasing t_s",
-                int(lines[j]),
-                "t_s",
-            )
-    return PupilTable(path, t, tuple(t_text), pupils[:, :2].copy(), pupils[:, 2:].copy(), targets, lines)
+            if time_order == "strict":
+                problem = f"t_s {t_text[j]} does not come after the previous row's {t_text[j - 1]}"
+                fix = "Rows must be in time order with strictly increasing t_s"
+            else:
+                problem = f"t_s {t_text[j]} comes before the previous row's {t_text[j - 1]}"
+                fix = (
+                    "A calibration with glints corrects the head drift frame by frame in time order: "
+                    "sort the rows by t_s"
+                )
+            raise csv_error(path, problem, fix, int(lines[j]), "t_s")
+    return PupilTable(
+        path,
+        t,
+        tuple(t_text),
+        pupils[:, :2].copy(),
+        pupils[:, 2:].copy(),
+        targets,
+        lines,
+        header=tuple(names),
+        left_cr_px=glints[:, :2].copy() if glints is not None else None,
+        right_cr_px=glints[:, 2:].copy() if glints is not None else None,
+        head_xyz_cm=head[:, :3].copy() if head is not None else None,
+        head_quat_wxyz=head[:, 3:].copy() if head is not None else None,
+    )
 
 
 def _rows(fh: IO[str]) -> Iterator[tuple[int, list[str]]]:
