@@ -2,7 +2,17 @@
 
 ``backend/cli.py`` calls ``register(subparsers)``; each subcommand sets ``func(args) ->
 int`` (the exit status). ``python -m backend.calibration.cli fit|predict ...`` runs the
-same commands without the rest of the console.
+same commands without the rest of the console. The files are described in
+``backend.calibration.csvio``.
+
+Inputs: with the glint columns in TRAIN, ``fit --inputs auto`` (the default) takes the
+glint-measured head shift out of the pupils when at least half the rows with both pupils
+have both glints, and stores the correction in the model (``GlintCorrected``); ``pupil``
+ignores the glints, ``pupil+cr`` insists on them. ``predict`` with such a model needs the
+glint columns in INPUT and the rows in time order (the correction is causal); a model
+fitted on pupils alone ignores glint columns. Head pose columns are checked (all seven or
+none, unit quaternions) but this version calibrates without them: ``fit`` says so on
+stderr and records ``info["head_pose_columns"] = "ignored"`` in the model.
 
 Exit status: 0 on success, 2 when an input is wrong (the message on stderr names the
 file, line and column and says what to do; no output file is written), 1 when the data
@@ -20,14 +30,25 @@ from typing import Any
 
 import numpy as np
 
-from backend.calibration.csvio import atomic_write_bytes, read_table, write_predictions
+from backend.calibration.csvio import (
+    GLINT_COLUMNS,
+    GLINTS,
+    HEAD_POSE,
+    HEAD_POSE_COLUMNS,
+    atomic_write_bytes,
+    read_table,
+    write_predictions,
+)
 from backend.calibration.model import (
+    INPUT_KINDS,
     METHODS,
     MIN_VALID_ROWS,
     CalibrationData,
     FitOptions,
+    GlintCorrected,
     fit_calibration,
     load_model,
+    with_inputs,
 )
 from backend.errors import CalibrationError, InputDataError, VergenceError
 
@@ -42,27 +63,71 @@ def _fail(msg: str) -> None:
     sys.stderr.write(f"error: {msg}\n")
 
 
+def _warn(msg: str) -> None:
+    sys.stderr.write(f"warning: {msg}\n")
+
+
+INPUT_CHOICES = ("auto", *INPUT_KINDS)
+_HEAD_POSE_IGNORED = (
+    "head pose columns ({cols}) were read and checked, but this version calibrates without head pose: "
+    "{what}. The gaze will not follow a head that moves by more than the glints correct"
+)
+
+
 def run_fit(
     train_path: str,
     out_path: str,
     method: str = "gp",
     *,
+    inputs: str = "auto",
     seed: int = 0,
     lag_s: float | None = None,
     quiet: bool = False,
 ) -> dict[str, Any]:
-    """Fit a calibration to a TRAIN file and write the model file (atomically)."""
+    """Fit a calibration to a TRAIN file and write the model file (atomically).
+
+    ``inputs``: "auto", "pupil" or "pupil+cr" (see the module docstring). The summary says
+    which were used (``inputs``), the share of the rows with both pupils that had both
+    glints (``glint_share``, None without glint columns) and whether head pose columns were
+    read and ignored (``head_pose``)."""
     if method not in METHODS:
         raise InputDataError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
-    table = read_table(train_path, with_targets=True, strictly_increasing_t=True)
+    if inputs not in INPUT_CHOICES:
+        raise InputDataError(f"unknown inputs {inputs!r}; use one of {', '.join(INPUT_CHOICES)}")
+    table = read_table(train_path, with_targets=True, time_order="strict", groups=(GLINTS, HEAD_POSE))
     assert table.target_xyz_cm is not None
+    if inputs == "pupil+cr" and table.left_cr_px is None:
+        raise InputDataError(
+            f"{train_path}: --inputs pupil+cr needs the glint columns {', '.join(GLINT_COLUMNS)}, and the header "
+            "has none of them. Add them (cells empty where no glint was found), or use --inputs auto or pupil"
+        )
     valid = np.all(np.isfinite(table.left_xy_px), axis=1) & np.all(np.isfinite(table.right_xy_px), axis=1)
     if int(valid.sum()) < MIN_VALID_ROWS:
         raise CalibrationError(
             f"{train_path}: only {int(valid.sum())} of {len(table)} rows have both pupils; a calibration needs at least "
             f"{MIN_VALID_ROWS}. Record a longer calibration or check the pupil detection"
         )
-    data = CalibrationData(table.t_s, table.left_xy_px, table.right_xy_px, table.target_xyz_cm)
+    glint_share: float | None = None
+    if table.left_cr_px is not None and table.right_cr_px is not None:
+        both = valid & np.all(np.isfinite(table.left_cr_px), axis=1) & np.all(np.isfinite(table.right_cr_px), axis=1)
+        glint_share = float(both.sum() / valid.sum())
+    data = CalibrationData(
+        table.t_s, table.left_xy_px, table.right_xy_px, table.target_xyz_cm, table.left_cr_px, table.right_cr_px
+    )
+    try:
+        data, correction = with_inputs(data, inputs)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{train_path}: {exc}") from exc
+    used = "pupil" if correction is None else "pupil+cr"
+    head_ignored = table.head_xyz_cm is not None
+    if head_ignored:
+        _warn(
+            f"{train_path}: "
+            + _HEAD_POSE_IGNORED.format(
+                cols=", ".join(HEAD_POSE_COLUMNS),
+                what="the model is fitted on the " + ("pupils and glints" if correction is not None else "pupils alone"),
+            )
+        )
     t0 = time.perf_counter()
     last = [-1.0]
 
@@ -77,10 +142,16 @@ def run_fit(
         )
     except CalibrationError as exc:
         raise CalibrationError(f"{train_path}: {exc}") from exc
-    atomic_write_bytes(out_path, model.to_bytes())
+    if head_ignored:
+        model.info["head_pose_columns"] = "ignored"
+    stored = model if correction is None else GlintCorrected(model, correction)
+    atomic_write_bytes(out_path, stored.to_bytes())
     info = model.info
     summary = {
         "method": method,
+        "inputs": used,
+        "glint_share": glint_share,
+        "head_pose": "ignored" if head_ignored else None,
         "rows": len(table),
         "points": info.get("n_points"),
         "outliers": info.get("n_outliers"),
@@ -88,6 +159,7 @@ def run_fit(
         "seconds": time.perf_counter() - t0,
     }
     if not quiet:
+        _out(f"inputs: {_describe_inputs(used, inputs, glint_share)}")
         extra = f", transform {info.get('transform')}" if method == "gp" else ""
         _out(
             f"fitted {method} on {summary['points']} points chosen from {summary['rows']} rows "
@@ -95,6 +167,19 @@ def run_fit(
             f"in {summary['seconds']:.1f} s -> {out_path}"
         )
     return summary
+
+
+def _describe_inputs(used: str, asked: str, glint_share: float | None) -> str:
+    if used == "pupil+cr":
+        return f"pupils and glints (both glints on {glint_share or 0.0:.0%} of the rows with both pupils)"
+    if glint_share is None:
+        return "pupils alone (no glint columns)"
+    if asked == "pupil":
+        return "pupils alone (--inputs pupil; the glint columns are not used)"
+    return (
+        f"pupils alone: both glints on only {glint_share:.0%} of the rows with both pupils, too few for "
+        "--inputs auto (--inputs pupil+cr uses them anyway)"
+    )
 
 
 def run_predict(model_path: str, input_path: str, out_path: str, *, quiet: bool = False) -> int:
@@ -106,8 +191,33 @@ def run_predict(model_path: str, input_path: str, out_path: str, *, quiet: bool 
         model = load_model(p.read_bytes())
     except CalibrationError as exc:
         raise CalibrationError(f"{model_path}: {exc}") from exc
-    table = read_table(input_path, with_targets=False, strictly_increasing_t=False)
-    mean, sd = model.predict(table.left_xy_px, table.right_xy_px)
+    uses_glints = isinstance(model, GlintCorrected)
+    require = (
+        {
+            GLINTS: f"The calibration {model_path} was fitted with glints: add the columns "
+            f"{', '.join(GLINT_COLUMNS)} (cells empty where no glint was found), or use a calibration "
+            "fitted on pupils alone (`vergence calibration fit --inputs pupil`)"
+        }
+        if uses_glints
+        else {}
+    )
+    table = read_table(
+        input_path, with_targets=False, time_order="nondecreasing" if uses_glints else "any", require=require
+    )
+    if isinstance(model, GlintCorrected):
+        mean, sd = model.predict(
+            table.left_xy_px,
+            table.right_xy_px,
+            t_s=table.t_s,
+            left_cr_px=table.left_cr_px,
+            right_cr_px=table.right_cr_px,
+        )
+    else:
+        mean, sd = model.predict(table.left_xy_px, table.right_xy_px)
+        if table.has_columns(GLINTS) and not quiet:
+            _out(f"glint columns ignored: {model_path} was fitted on pupils alone")
+    if table.has_columns(HEAD_POSE):
+        _warn(f"{input_path}: head pose columns ignored: this version's calibrations do not use head pose")
     write_predictions(out_path, table.t_text, mean, sd)
     n_pred = int(np.sum(np.all(np.isfinite(mean), axis=1)))
     if not quiet:
@@ -117,7 +227,15 @@ def run_predict(model_path: str, input_path: str, out_path: str, *, quiet: bool 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
     try:
-        run_fit(args.train, args.out, args.method, seed=args.seed, lag_s=args.lag_s, quiet=args.quiet)
+        run_fit(
+            args.train,
+            args.out,
+            args.method,
+            inputs=args.inputs,
+            seed=args.seed,
+            lag_s=args.lag_s,
+            quiet=args.quiet,
+        )
     except InputDataError as exc:
         _fail(str(exc))
         return 2
@@ -144,11 +262,22 @@ def _add_commands(sub: Any) -> None:
         "fit",
         help="fit a calibration to a TRAIN.csv of full-rate rows",
         description="Fit a 3-D gaze calibration. TRAIN columns: t_s,left_x_px,left_y_px,right_x_px,right_y_px,"
-        "target_x_cm,target_y_cm,target_z_cm (pupil cells empty where that eye was not detected).",
+        "target_x_cm,target_y_cm,target_z_cm (pupil cells empty where that eye was not detected). Optional "
+        "groups, all of a group's columns or none: glints left_cr_x_px,left_cr_y_px,right_cr_x_px,right_cr_y_px "
+        "(cells empty where no glint was found); head pose head_x_cm,head_y_cm,head_z_cm,head_qw,head_qx,"
+        "head_qy,head_qz (position of a head point near the eyes in the targets' frame, unit quaternion; read "
+        "and checked, but this version calibrates without them and warns so).",
     )
     fit.add_argument("train", help="TRAIN.csv")
     fit.add_argument(
         "--method", choices=METHODS, default="gp", help="gp (default) or poly (2nd-order polynomial baseline)"
+    )
+    fit.add_argument(
+        "--inputs",
+        choices=INPUT_CHOICES,
+        default="auto",
+        help="auto (default: glints where at least half the rows with both pupils have them), "
+        "pupil (ignore glints) or pupil+cr (require glints)",
     )
     fit.add_argument("--out", required=True, help="model file to write")
     fit.add_argument("--seed", type=int, default=0, help="random seed of the fit (subsets, restarts)")
@@ -160,7 +289,10 @@ def _add_commands(sub: Any) -> None:
     pred = sub.add_parser(
         "predict",
         help="predict 3-D gaze points for an INPUT.csv",
-        description="INPUT columns: t_s,left_x_px,left_y_px,right_x_px,right_y_px. OUT columns: "
+        description="INPUT columns: t_s,left_x_px,left_y_px,right_x_px,right_y_px, plus "
+        "left_cr_x_px,left_cr_y_px,right_cr_x_px,right_cr_y_px when the model was fitted with glints (then the "
+        "rows must be in time order); glint columns are ignored by a model fitted on pupils alone, head pose "
+        "columns by every model of this version. OUT columns: "
         "t_s,x_cm,y_cm,z_cm,sd_x_cm,sd_y_cm,sd_z_cm (empty where a pupil is missing or there is no sd).",
     )
     pred.add_argument("model", help="model file from `fit`")
