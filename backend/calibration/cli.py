@@ -109,10 +109,19 @@ def run_fit(
         )
     glint_share: float | None = None
     if table.left_cr_px is not None and table.right_cr_px is not None:
-        both = valid & np.all(np.isfinite(table.left_cr_px), axis=1) & np.all(np.isfinite(table.right_cr_px), axis=1)
+        both = (
+            valid
+            & np.all(np.isfinite(table.left_cr_px), axis=1)
+            & np.all(np.isfinite(table.right_cr_px), axis=1)
+        )
         glint_share = float(both.sum() / valid.sum())
     data = CalibrationData(
-        table.t_s, table.left_xy_px, table.right_xy_px, table.target_xyz_cm, table.left_cr_px, table.right_cr_px
+        table.t_s,
+        table.left_xy_px,
+        table.right_xy_px,
+        table.target_xyz_cm,
+        table.left_cr_px,
+        table.right_cr_px,
     )
     try:
         data, correction = with_inputs(data, inputs)
@@ -125,7 +134,8 @@ def run_fit(
             f"{train_path}: "
             + _HEAD_POSE_IGNORED.format(
                 cols=", ".join(HEAD_POSE_COLUMNS),
-                what="the model is fitted on the " + ("pupils and glints" if correction is not None else "pupils alone"),
+                what="the model is fitted on the "
+                + ("pupils and glints" if correction is not None else "pupils alone"),
             )
         )
     t0 = time.perf_counter()

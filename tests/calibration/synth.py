@@ -155,31 +155,51 @@ def _cell(v: float) -> str:
     return "" if not np.isfinite(v) else repr(float(v))
 
 
-def write_train_csv(path: Path, rows, n: int | None = None) -> None:  # type: ignore[no-untyped-def]
-    """The first ``n`` of ``rows`` (CalibrationData) as a TRAIN.csv of ``vergence calibration fit``."""
-    from backend.calibration.csvio import TRAIN_COLUMNS
+def write_train_csv(path: Path, rows, n: int | None = None, head=None) -> None:  # type: ignore[no-untyped-def]
+    """The first ``n`` of ``rows`` (CalibrationData) as a TRAIN.csv of ``vergence calibration fit``:
+    with the glint columns where ``rows`` has glints, the head pose columns where ``head`` (n, 7:
+    x, y, z [cm], qw, qx, qy, qz) is given."""
+    from backend.calibration.csvio import GLINT_COLUMNS, HEAD_POSE_COLUMNS, INPUT_COLUMNS, TARGET_COLUMNS
 
     k = len(rows) if n is None else n
+    glints = rows.left_cr_px is not None
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(TRAIN_COLUMNS)
+        w.writerow(
+            [
+                *INPUT_COLUMNS,
+                *(GLINT_COLUMNS if glints else ()),
+                *(HEAD_POSE_COLUMNS if head is not None else ()),
+                *TARGET_COLUMNS,
+            ]
+        )
         for i in range(k):
             w.writerow(
                 [
                     _cell(rows.t_s[i]),
                     *map(_cell, rows.left_xy_px[i]),
                     *map(_cell, rows.right_xy_px[i]),
+                    *(map(_cell, [*rows.left_cr_px[i], *rows.right_cr_px[i]]) if glints else ()),
+                    *(map(_cell, head[i]) if head is not None else ()),
                     *map(_cell, rows.target_xyz_cm[i]),
                 ]
             )
 
 
-def write_input_csv(path: Path, t, left, right) -> None:  # type: ignore[no-untyped-def]
-    """Pupil rows as an INPUT.csv of ``vergence calibration predict``."""
-    from backend.calibration.csvio import TRAIN_COLUMNS
+def write_input_csv(path: Path, t, left, right, left_cr=None, right_cr=None) -> None:  # type: ignore[no-untyped-def]
+    """Pupil rows (and glints, where given) as an INPUT.csv of ``vergence calibration predict``."""
+    from backend.calibration.csvio import GLINT_COLUMNS, INPUT_COLUMNS
 
+    glints = left_cr is not None
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(TRAIN_COLUMNS[:5])
+        w.writerow([*INPUT_COLUMNS, *(GLINT_COLUMNS if glints else ())])
         for i in range(len(t)):
-            w.writerow([_cell(t[i]), *map(_cell, left[i]), *map(_cell, right[i])])
+            w.writerow(
+                [
+                    _cell(t[i]),
+                    *map(_cell, left[i]),
+                    *map(_cell, right[i]),
+                    *(map(_cell, [*left_cr[i], *right_cr[i]]) if glints else ()),
+                ]
+            )

@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -8,10 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from backend.calibration import cli
-from backend.calibration.csvio import OUTPUT_COLUMNS, TRAIN_COLUMNS
+from backend.calibration.csvio import GLINT_COLUMNS, HEAD_POSE_COLUMNS, OUTPUT_COLUMNS, TRAIN_COLUMNS
+from backend.calibration.model import CalibrationData, GlintCorrected, load_model
+from backend.calibration.trajectory import calibration_trajectory, validation_plan, validation_points
 from backend.errors import CalibrationError, InputDataError
+from backend.types import DEFAULT_WORK_VOLUME, PupilObs, Vec3
+from sim.participant import NoiseParams, ParticipantParams, SimParticipant
 
 from .synth import write_input_csv, write_train_csv
 
@@ -83,6 +90,7 @@ def _bad(tmp: Path, name: str, text: str) -> Path:
 
 
 HEADER = ",".join(TRAIN_COLUMNS)
+WIDE = ",".join((*TRAIN_COLUMNS[:5], *GLINT_COLUMNS, *HEAD_POSE_COLUMNS, *TRAIN_COLUMNS[5:]))
 
 
 @pytest.mark.parametrize(
@@ -99,6 +107,12 @@ HEADER = ",".join(TRAIN_COLUMNS)
         (HEADER + "\n0.0,1,2,3,4,5,6,7\n0.0,1,2,3,4,5,6,7\n", "line 3, column 't_s'.*does not come after"),
         (HEADER + "\n0.0,1,2,3,inf,5,6,7\n", "not a finite number"),
         (HEADER + ",t_s\n0.0,1,2,3,4,5,6,7,8\n", "repeats the column"),
+        (
+            WIDE + "\n0.0,1,2,3,4,1,,,,0,0,0,1,0,0,0,5,6,7\n",
+            "line 2, column 'left_cr_y_px'.*left glint has one",
+        ),
+        (WIDE + "\n0.0,1,2,3,4,,,,,0,0,0,,,,,5,6,7\n", "line 2, column 'head_qw'.*3 of its 7 cells"),
+        (WIDE + "\n0.0,1,2,3,4,,,,,0,0,0,0,0,0,0,5,6,7\n", "line 2: the head quaternion .* length 0, not 1"),
     ],
 )
 def test_bad_train_files(tmp_path: Path, content: str, match: str) -> None:
@@ -163,3 +177,274 @@ def test_register_adds_the_commands() -> None:
     assert args.func is cli._cmd_fit and args.method == "poly"
     args = parser.parse_args(["calibration", "predict", "m", "in.csv", "--out", "o.csv"])
     assert args.func is cli._cmd_predict
+
+
+# -- glints and head pose (issue 14 part 4), on the simulated participant's physics glints ---------
+
+
+def _xy(o: PupilObs) -> tuple[float, float]:
+    return (o.x_px, o.y_px) if o.valid else (math.nan, math.nan)
+
+
+def _cr(o: PupilObs) -> tuple[float, float]:
+    return (o.cr_x_px, o.cr_y_px) if o.has_cr else (math.nan, math.nan)
+
+
+def _head_row(sp: SimParticipant) -> list[float]:
+    pose = sp.head_pose()
+    q = Rotation.from_matrix(np.reshape(pose.rotation_head_to_world, (3, 3))).as_quat(scalar_first=True)
+    return [*pose.position_cm, *q]
+
+
+@pytest.fixture(scope="module")
+def glint_session(tmp_path_factory):  # type: ignore[no-untyped-def]
+    """TRAIN (glints and head pose) from a 45-s calibration path; then the head moves 0.5 mm
+    sideways and 0.3 mm down, and INPUT (with glints) holds 6 validation fixations."""
+    noise = dataclasses.replace(NoiseParams(), head_translation_sd_mm=0.0, head_rotation_sd_deg=0.0)
+    sp = SimParticipant(ParticipantParams.sample(4, noise=noise), 4)
+    rate = sp.camera_rate_hz
+    rng = np.random.default_rng(3)
+    traj = calibration_trajectory(DEFAULT_WORK_VOLUME, rng, target_duration_s=45.0)
+    t = np.arange(int((1.0 + traj.duration_s) * rate)) / rate
+    target = traj.positions_at(t - 1.0)
+    cal, head = [], []
+    for tt, p in zip(t, target, strict=True):
+        cal.append(sp.step(float(tt), Vec3(*p)))
+        head.append(_head_row(sp))
+    rows = CalibrationData(
+        t,
+        np.array([_xy(s.left) for s in cal]),
+        np.array([_xy(s.right) for s in cal]),
+        target,
+        np.array([_cr(s.left) for s in cal]),
+        np.array([_cr(s.right) for s in cal]),
+    )
+    d = tmp_path_factory.mktemp("glints")
+    write_train_csv(d / "train.csv", rows)
+    write_train_csv(d / "train_head.csv", rows, head=np.array(head))
+    sp.set_head_offset(Vec3(0.05, 0.0, -0.03))
+    points = validation_points(DEFAULT_WORK_VOLUME, 6, rng, trajectory=traj)
+    t0 = float(t[-1]) + 1.0 / rate
+    plan = validation_plan(points, tuple(target[-1]), t0_s=t0)
+    tv = t0 + np.arange(int(plan.trajectory.duration_s * rate)) / rate
+    val = [
+        sp.step(float(tt), Vec3(*p)) for tt, p in zip(tv, plan.trajectory.positions_at(tv - t0), strict=True)
+    ]
+    lv, rv = np.array([_xy(s.left) for s in val]), np.array([_xy(s.right) for s in val])
+    write_input_csv(
+        d / "input.csv",
+        tv,
+        lv,
+        rv,
+        np.array([_cr(s.left) for s in val]),
+        np.array([_cr(s.right) for s in val]),
+    )
+    write_input_csv(d / "input_pupils.csv", tv, lv, rv)
+    return d, tv, plan.windows
+
+
+def _fixation_error_cm(out: Path, t: np.ndarray, windows) -> float:  # type: ignore[no-untyped-def]
+    """Mean Euclidean error [cm] per validation fixation: the median of the OUT rows inside each
+    scored window against its target (as ``evaluate_fixations`` scores a fixation)."""
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(t)
+    xyz = np.array([[float(r[c]) if r[c] else math.nan for c in ("x_cm", "y_cm", "z_cm")] for r in rows])
+    errors = []
+    for w in windows:
+        inside = (t >= w.start_s) & (t <= w.end_s) & np.all(np.isfinite(xyz), axis=1)
+        assert inside.sum() > 100
+        errors.append(np.linalg.norm(np.median(xyz[inside], axis=0) - np.array(tuple(w.target_xyz_cm))))
+    return float(np.mean(errors))
+
+
+def _cli(capsys, *argv: str) -> tuple[int, str, str]:  # type: ignore[no-untyped-def]
+    status = cli.main(list(argv))
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+@pytest.fixture(scope="module")
+def glint_models(glint_session):  # type: ignore[no-untyped-def]
+    d, _, _ = glint_session
+    glint = cli.run_fit(str(d / "train.csv"), str(d / "glint.model"), "poly", quiet=True)
+    pupil = cli.run_fit(str(d / "train.csv"), str(d / "pupil.model"), "poly", inputs="pupil", quiet=True)
+    return d / "glint.model", d / "pupil.model", glint, pupil
+
+
+def test_a_train_file_with_glints_fits_a_glint_model_that_follows_a_head_that_moved(
+    glint_session, glint_models, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    d, tv, windows = glint_session
+    glint_model, pupil_model, glint, pupil = glint_models
+    assert glint["inputs"] == "pupil+cr" and glint["glint_share"] > 0.9
+    assert pupil["inputs"] == "pupil"
+    assert isinstance(load_model(glint_model.read_bytes()), GlintCorrected)
+    assert not isinstance(load_model(pupil_model.read_bytes()), GlintCorrected)
+    status, out, err = _cli(
+        capsys, "predict", str(glint_model), str(d / "input.csv"), "--out", str(d / "g.csv")
+    )
+    assert status == 0, err
+    # The pupil model is given the same INPUT: it ignores the glint columns, and says so.
+    status, out, err = _cli(
+        capsys, "predict", str(pupil_model), str(d / "input.csv"), "--out", str(d / "p.csv")
+    )
+    assert status == 0, err
+    assert "glint columns ignored" in out
+    glint_err = _fixation_error_cm(d / "g.csv", tv, windows)
+    pupil_err = _fixation_error_cm(d / "p.csv", tv, windows)
+    # 0.5 mm of head movement moves the pupils by ~5 px: centimetres for the pupil model.
+    assert pupil_err > 2.0, pupil_err
+    assert glint_err < 0.5 * pupil_err and glint_err < 1.5, (glint_err, pupil_err)
+
+
+def test_fit_says_which_inputs_it_used(glint_session, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    d, _, _ = glint_session
+    status, out, err = _cli(
+        capsys, "fit", str(d / "train.csv"), "--method", "poly", "--out", str(tmp_path / "m")
+    )
+    assert status == 0, err
+    assert "inputs: pupils and glints" in out
+    status, out, err = _cli(
+        capsys,
+        "fit",
+        str(d / "train.csv"),
+        "--method",
+        "poly",
+        "--inputs",
+        "pupil",
+        "--out",
+        str(tmp_path / "m"),
+    )
+    assert status == 0, err
+    assert "inputs: pupils alone (--inputs pupil" in out
+
+
+def test_head_pose_columns_are_read_and_the_fit_warns_that_it_calibrates_without_them(
+    glint_session, tmp_path, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    d, _, _ = glint_session
+    model = tmp_path / "head.model"
+    status, out, err = _cli(capsys, "fit", str(d / "train_head.csv"), "--method", "poly", "--out", str(model))
+    assert status == 0, err
+    assert "warning:" in err and "head pose columns" in err and "calibrates without head pose" in err
+    loaded = load_model(model.read_bytes())
+    assert isinstance(loaded, GlintCorrected)
+    assert loaded.info["head_pose_columns"] == "ignored"
+    # Without head pose columns nothing is said and nothing recorded.
+    status, out, err = _cli(capsys, "fit", str(d / "train.csv"), "--method", "poly", "--out", str(model))
+    assert status == 0 and "head pose" not in err
+    assert "head_pose_columns" not in load_model(model.read_bytes()).info
+
+
+def _rewrite(src: Path, dst: Path, edit) -> Path:  # type: ignore[no-untyped-def]
+    """``src`` as rows of cells, passed through ``edit(rows) -> rows``, written to ``dst``."""
+    with open(src, newline="") as fh:
+        rows = list(csv.reader(fh))
+    with open(dst, "w", newline="") as fh:
+        csv.writer(fh).writerows(edit(rows))
+    return dst
+
+
+def _drop_column(name: str):  # type: ignore[no-untyped-def]
+    def edit(rows: list[list[str]]) -> list[list[str]]:
+        k = rows[0].index(name)
+        return [r[:k] + r[k + 1 :] for r in rows]
+
+    return edit
+
+
+def _scale_quaternion(line: int, factor: float):  # type: ignore[no-untyped-def]
+    def edit(rows: list[list[str]]) -> list[list[str]]:
+        cols = [rows[0].index(c) for c in ("head_qw", "head_qx", "head_qy", "head_qz")]
+        for c in cols:
+            rows[line - 1][c] = repr(float(rows[line - 1][c]) * factor)
+        return rows
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "source, edit, expected",
+    [
+        ("train.csv", _drop_column("right_cr_y_px"), ["glint columns", "right_cr_y_px", "or none of them"]),
+        (
+            "train_head.csv",
+            _drop_column("head_qz"),
+            ["head pose columns", "not head_qz", "Give all of head_x_cm"],
+        ),
+        ("train_head.csv", _scale_quaternion(40, 1.05), ["line 40", "length 1.05", "unit quaternion"]),
+    ],
+    ids=["half-filled glint group", "half-filled head pose group", "non-unit quaternion"],
+)
+def test_a_bad_train_file_exits_2_and_leaves_the_model_file_as_it_was(
+    glint_session, tmp_path, capsys, source: str, edit, expected: list[str]
+) -> None:  # type: ignore[no-untyped-def]
+    d, _, _ = glint_session
+    train = _rewrite(d / source, tmp_path / "train.csv", edit)
+    model = tmp_path / "old.model"
+    model.write_bytes(b"the model from yesterday")
+    status, _out, err = _cli(capsys, "fit", str(train), "--method", "poly", "--out", str(model))
+    assert status == 2
+    assert err.startswith(f"error: {train}")
+    for text in expected:
+        assert text in err, (text, err)
+    assert model.read_bytes() == b"the model from yesterday"
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def _swap_rows(a: int, b: int):  # type: ignore[no-untyped-def]
+    def edit(rows: list[list[str]]) -> list[list[str]]:
+        rows[a - 1], rows[b - 1] = rows[b - 1], rows[a - 1]
+        return rows
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "source, edit, expected",
+    [
+        (
+            "input_pupils.csv",
+            None,
+            [
+                "none of the glint columns",
+                "left_cr_x_px, left_cr_y_px, right_cr_x_px, right_cr_y_px",
+                "fitted with glints",
+            ],
+        ),
+        ("input.csv", _drop_column("left_cr_x_px"), ["some of the glint columns", "not left_cr_x_px"]),
+        (
+            "input.csv",
+            _swap_rows(30, 31),
+            ["line 31", "column 't_s'", "comes before", "sort the rows by t_s"],
+        ),
+    ],
+    ids=["input without glints", "half-filled glint group", "decreasing t_s"],
+)
+def test_a_glint_model_refuses_an_input_without_glints_or_out_of_order_and_writes_nothing(
+    glint_session, glint_models, tmp_path, capsys, source: str, edit, expected: list[str]
+) -> None:  # type: ignore[no-untyped-def]
+    d, _, _ = glint_session
+    glint_model = glint_models[0]
+    inp = d / source if edit is None else _rewrite(d / source, tmp_path / "input.csv", edit)
+    out = tmp_path / "out.csv"
+    out.write_text("yesterday's predictions\n")
+    status, _out, err = _cli(capsys, "predict", str(glint_model), str(inp), "--out", str(out))
+    assert status == 2
+    for text in expected:
+        assert text in err, (text, err)
+    assert out.read_text() == "yesterday's predictions\n"
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_pupil_model_takes_rows_out_of_order_and_ignores_glint_columns(
+    glint_session, glint_models, tmp_path, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    d, _, _ = glint_session
+    inp = _rewrite(d / "input.csv", tmp_path / "input.csv", _drop_column("left_cr_x_px"))
+    inp = _rewrite(inp, tmp_path / "input2.csv", _swap_rows(30, 31))
+    status, _out, err = _cli(
+        capsys, "predict", str(glint_models[1]), str(inp), "--out", str(tmp_path / "o.csv")
+    )
+    assert status == 0, err
