@@ -70,7 +70,7 @@ def _warn(msg: str) -> None:
 INPUT_CHOICES = ("auto", *INPUT_KINDS)
 _HEAD_POSE_IGNORED = (
     "head pose columns ({cols}) were read and checked, but this version calibrates without head pose: "
-    "{what}. The gaze will not follow a head that moves by more than the glints correct"
+    "the model is fitted on the {what}, and a head that moves after the calibration {effect}"
 )
 
 
@@ -134,8 +134,10 @@ def run_fit(
             f"{train_path}: "
             + _HEAD_POSE_IGNORED.format(
                 cols=", ".join(HEAD_POSE_COLUMNS),
-                what="the model is fitted on the "
-                + ("pupils and glints" if correction is not None else "pupils alone"),
+                what="pupils and glints" if correction is not None else "pupils alone",
+                effect="moves the gaze beyond what the glints correct"
+                if correction is not None
+                else "moves the gaze",
             )
         )
     t0 = time.perf_counter()
