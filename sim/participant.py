@@ -11,7 +11,9 @@ axis pierces a sphere of radius ``rotation_centre_to_pupil_mm`` about the rotati
 centre. A pinhole camera per eye, fixed in the world in front of and below that
 eye (GT3D is not head-mounted), projects the pupil centre into a 320 x 240 image
 (origin at the top-left pixel's centre, x right, y down). The pupil diameter in px
-is the entrance pupil's diameter foreshortened by the view angle.
+is the entrance pupil's diameter foreshortened by the view angle. Each sample also carries
+the glint: the LED's reflection off the cornea, a convex spherical mirror, at the point where
+the law of reflection sends the LED's light into the camera (``corneal_reflection_point``).
 
 The calibration code only ever sees these pixel observations and the marker: no
 gaze angle or ground truth leaves this module except through the methods marked
