@@ -640,7 +640,7 @@ def corneal_reflection_point(
     radius: float,
     light: tuple[float, float, float],
     camera: tuple[float, float, float],
-    iterations: int = 8,
+    iterations: int = 12,
 ) -> tuple[float, float, float]:
     """The point of a convex spherical mirror (``centre``, ``radius``) where light from ``light``
     is reflected into ``camera``: the surface normal there bisects the directions to the two.
@@ -648,7 +648,7 @@ def corneal_reflection_point(
     Every ray the camera receives from the glint passes through this point (the virtual image
     lies on the same ray behind the surface), so its projection is the glint's pixel. Solved by
     fixed-point iteration on the normal, started from the bisector seen from the centre; the
-    fix moves by less than a nanometre after 5-6 iterations at eye-camera distances.
+    fix converges by about a factor of ten per iteration at eye-camera distances (12: far below a nanometre).
     """
     cx, cy, cz = centre
     n = (0.0, 0.0, 0.0)
