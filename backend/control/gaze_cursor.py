@@ -30,10 +30,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-from scipy.stats import chi2
-
+from backend.control.drift_correction import (
+    DriftEstimator,
+    DriftSkipped,
+    DriftState,
+    DriftUpdate,
+    TrackedSample,
+    drift_off,
+)
 from backend.control.intents import MoveTo
 from backend.control.safety import Approved, Refused, SafetySupervisor
+from backend.control.uncertainty import same_target_radius, within_uncertainty
 from backend.devices import ArmDevice
 from backend.gaze.binocular import BinocularDwellDetector
 from backend.gaze.events import Blink, Fixation, Wink
@@ -50,26 +57,6 @@ _SCATTER_WINDOW_S = 1.0
 CursorPhase = Literal["waiting", "moving", "at_target"]
 
 
-def same_target_radius(confidence: float) -> float:
-    """Mahalanobis radius holding ``confidence`` of a 3-D Gaussian estimate (chi-square, 3 dof):
-    2.80 sd for 0.95. Two estimates closer than this, in units of their combined sd, are one target."""
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be between 0 and 1, got {confidence}")
-    return float(math.sqrt(chi2.ppf(confidence, df=3)))
-
-
-def within_uncertainty(a: Vec3, sd_a: Vec3, b: Vec3, sd_b: Vec3, radius: float) -> bool:
-    """Whether ``a`` and ``b`` lie within ``radius`` combined sds of each other (per axis, the
-    variances add: two independent estimates of one point)."""
-    d2 = 0.0
-    for da, sa, sb in zip(a - b, sd_a, sd_b, strict=True):
-        var = sa * sa + sb * sb
-        if var <= 0.0:
-            return da == 0.0
-        d2 += da * da / var
-    return d2 <= radius * radius
-
-
 class GazeMapper(Protocol):
     """A fitted calibration: pupils -> 3-D gaze point with sd (None unless both pupils are valid)."""
 
@@ -79,7 +66,7 @@ class GazeMapper(Protocol):
 @dataclass(frozen=True, slots=True)
 class ControlEvent:
     t_s: float
-    kind: str  # "move", "gripper", "refused", "inhibited", "watchdog", "blink", "arrived"
+    kind: str  # "move", "gripper", "refused", "inhibited", "watchdog", "blink", "arrived", "drift"
     detail: str
 
 
@@ -101,6 +88,7 @@ class CursorSnapshot:
     events: tuple[ControlEvent, ...]
     busy: bool
     phase: CursorPhase
+    drift: DriftState
 
 
 @dataclass(slots=True)
@@ -126,8 +114,14 @@ class GazeCursor:
         min_move_cm: float = 1.0,
         arrival_tolerance_cm: float = 1.0,
         same_target_confidence: float = 0.95,
+        drift: DriftEstimator | None = None,
+        drift_off_note: str = "off",
     ) -> None:
-        self.mapper = mapper
+        # With a drift estimator the mapper is the estimator: its correction applies to every
+        # later sample (backend.control.drift_correction).
+        self.mapper: GazeMapper = drift if drift is not None else mapper
+        self.drift = drift
+        self._drift_off_note = drift_off_note
         self.supervisor = supervisor
         self.arm = arm
         self.dwell = BinocularDwellDetector(gaze_rate_hz, fixation_dispersion_px, fixation_min_duration_s)
@@ -153,6 +147,9 @@ class GazeCursor:
         self._recent: deque[GazePoint] = deque()
         self._watchdog_tripped = False
         self._goal_deadline_s = 0.0
+        # The last seconds of samples with the arm's state, for the drift correction's windows.
+        self._tracked: deque[TrackedSample] = deque(maxlen=int(3.0 * gaze_rate_hz))
+        self._pursuit: list[TrackedSample] = []
         # Observers of every calibrated gaze point and every event (the LSL outlets). Called on
         # the gaze thread under the cursor's lock: they must only enqueue or push, never block.
         self.point_listeners: list[Callable[[GazePoint], None]] = []
@@ -163,6 +160,7 @@ class GazeCursor:
         """Feed one gaze sample; returns the arm command it caused, if any."""
         with self._lock:
             issued: IssuedCommand | None = None
+            gaze = None
             if sample.both_valid:
                 gaze = self.mapper.predict_one(sample)
                 if gaze is not None:
@@ -174,6 +172,8 @@ class GazeCursor:
                     self._watchdog_tripped = False
                     for on_point in self.point_listeners:
                         on_point(gaze)
+            if self.drift is not None:
+                self._track(sample, gaze)
             eye_event = self.winks.update(sample)
             if isinstance(eye_event, Wink):
                 issued = self._toggle_gripper(eye_event)
@@ -251,6 +251,9 @@ class GazeCursor:
         closed = not self._gripper_closed
         state = self.arm.state()
         where = self._goal_cm if self._goal_cm is not None else state.ee_xyz_cm
+        # Judged before the command: whether the arm stands where it arrived (``_busy`` notes an
+        # arrival that no fixation has seen yet).
+        at_target = self._commanded and not self._busy(t) and not state.moving
         self.arm.send(ArmCommand(t, where, closed, self.supervisor.max_speed_cm_s))
         self._close_refusals()
         self._commanded = True
@@ -262,7 +265,58 @@ class GazeCursor:
                 t, "gripper", f"{'close' if closed else 'open'} ({wink.eye} wink, {wink.duration_s:.2f} s)"
             )
         )
+        if closed and self.drift is not None:
+            self._learn_from_grasp(wink, at_target)
         return cmd
+
+    # -- drift correction -------------------------------------------------------------------
+    def _track(self, sample: BinocularSample, gaze: GazePoint | None) -> None:
+        """Keep the sample with the arm's state; try a pursuit window while the arm moves."""
+        assert self.drift is not None
+        state = self.arm.state()
+        tracked = TrackedSample(sample.t_s, sample, gaze, state.ee_xyz_cm, state.moving)
+        self._tracked.append(tracked)
+        if not state.moving or self._goal_cm is None:
+            self._pursuit.clear()
+            return
+        self._pursuit.append(tracked)
+        if self._pursuit[-1].t_s - self._pursuit[0].t_s >= self.drift.params.pursuit_window_s:
+            window, self._pursuit = self._pursuit, []
+            # A window whose eye stayed on the object asked for is not pursuit: skipped without
+            # a log line (every move would log one).
+            self._drift_result(self.drift.from_pursuit(window, sample.t_s), log_skip=False)
+
+    def _learn_from_grasp(self, wink: Wink, at_target: bool) -> None:
+        assert self.drift is not None
+        p = self.drift.params
+        if not at_target:
+            self._drift_result(
+                DriftSkipped(wink.t_end_s, "grasp", "arm_moving", "the arm had not arrived at its target"), True
+            )
+            return
+        end = wink.t_start_s - p.lid_margin_s
+        window = [s for s in self._tracked if end - p.window_s <= s.t_s <= end]
+        self._drift_result(self.drift.from_grasp(window, wink.t_end_s), log_skip=True)
+
+    def _drift_result(self, result: DriftUpdate | DriftSkipped, log_skip: bool) -> None:
+        what = "a confirmed grasp" if result.source == "grasp" else "pursuit of the gripper"
+        if isinstance(result, DriftSkipped):
+            if log_skip:
+                self._log(ControlEvent(result.t_s, "drift", f"not learnt from {what}: {result.reason}"))
+            else:
+                log.debug("drift not learnt from %s: %s", what, result.reason)
+            return
+        assert self.drift is not None
+        dx, dy = result.offset_px
+        bound = "; at its bound" if result.bounded else ""
+        self._log(
+            ControlEvent(
+                result.t_s,
+                "drift",
+                f"pupil shift ({dx:+.1f}, {dy:+.1f}) px, {self.drift.correction_cm():.1f} cm at the gaze point, "
+                f"from {what} (error {result.error_before_cm:.1f} -> {result.error_after_cm:.1f} cm){bound}",
+            )
+        )
 
     # -- control rate ---------------------------------------------------------------------
     def tick(self, now_s: float) -> None:
@@ -297,6 +351,7 @@ class GazeCursor:
                 events=tuple(self._events),
                 busy=self._goal_cm is not None,
                 phase=phase,
+                drift=self.drift.state() if self.drift is not None else drift_off(self._drift_off_note),
             )
 
     # -- helpers ------------------------------------------------------------------------
