@@ -116,6 +116,13 @@ class ControlSettings(_Section):
         description="A fixation inside this share of the GP's uncertainty ellipsoid around the arm's goal or position is the same target, not a new move (0.95: 2.8 sd).",
     )
     arrival_tolerance_cm: float = Field(1.0, gt=0.0, description="Distance from the goal at which a move counts as arrived [cm].")
+    drift_correction: bool = Field(
+        True,
+        description="Correct head drift live for a pupils-only calibration, learnt from confirmed grasps and pursuit of the moving gripper (bounded; not needed with glints).",
+    )
+    drift_max_shift_px: float = Field(
+        8.0, ge=0.0, le=20.0, description="Largest drift correction [px] of common pupil shift (~0.1 mm of head drift per px; 8 px ~ 0.75 mm)."
+    )
 
 
 class ServerSettings(_Section):

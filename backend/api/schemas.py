@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, Field, field_validator
 from pydantic_core import PydanticCustomError
 
+from backend.control.drift_correction import DriftState
 from backend.control.gaze_cursor import ControlEvent, IssuedCommand
 from backend.runtime.calibration_run import CalibrationProgress, ExpectedDuration
 from backend.runtime.system import ControlState
@@ -187,6 +188,26 @@ class ArmOut(BaseModel):
     stopped: bool
 
 
+class DriftOut(BaseModel):
+    on: bool = Field(description="whether live drift correction runs")
+    note: str = Field(description="why it is off, or what it learns from")
+    offset_px: tuple[float, float] = Field(description="the common pupil shift taken out of every sample [px]")
+    correction_cm: float = Field(description="how far the correction moves the estimate at the current gaze point [cm]")
+    updated_t_s: float | None = Field(description="when it was last updated (device clock) [s]; null: never")
+    updates: int
+
+    @classmethod
+    def of(cls, d: DriftState) -> DriftOut:
+        return cls(
+            on=d.on,
+            note=d.note,
+            offset_px=d.offset_px,
+            correction_cm=d.correction_cm,
+            updated_t_s=d.updated_t_s,
+            updates=d.updates,
+        )
+
+
 class ControlStateOut(BaseModel):
     now_s: float = Field(description="the device clock now [s]; event times are on the same clock")
     running: bool
@@ -203,6 +224,7 @@ class ControlStateOut(BaseModel):
     last_refusal: RefusalOut | None
     arm: ArmOut
     events: list[EventOut]
+    drift: DriftOut | None = Field(None, description="live drift correction; null while live control is off")
 
     @classmethod
     def of(cls, s: ControlState) -> ControlStateOut:
@@ -225,6 +247,7 @@ class ControlStateOut(BaseModel):
                 ee_xyz_cm=tuple(s.arm.ee_xyz_cm), gripper=s.arm.gripper.value, moving=s.arm.moving, stopped=s.arm.stopped
             ),
             events=[EventOut.of(e) for e in c.events] if c else [],
+            drift=DriftOut.of(c.drift) if c else None,
         )
 
 

@@ -24,9 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from backend.calibration.model import load_model
+from backend.calibration.baseline import PolynomialCalibration
+from backend.calibration.model import GlintCorrected, GPCalibration, load_model
 from backend.config import Settings
 from backend.control.approach import ApproachArm
+from backend.control.drift_correction import DriftEstimator, DriftParams
 from backend.control.gaze_cursor import CursorSnapshot, GazeCursor
 from backend.control.safety import SafetySupervisor
 from backend.devices import ArmDevice, GazeSource, MarkerSource
@@ -361,6 +363,7 @@ class VergenceSystem:
             # calibration); it sets no goal, so the arm holds until a fixation qualifies.
             if self.arm.state().stopped:
                 self.arm.resume()
+            drift, drift_note = self._drift_estimator(model)
             cursor = GazeCursor(
                 model,
                 self.supervisor,
@@ -374,6 +377,8 @@ class VergenceSystem:
                 min_move_cm=c.min_move_cm,
                 arrival_tolerance_cm=c.arrival_tolerance_cm,
                 same_target_confidence=c.same_target_confidence,
+                drift=drift,
+                drift_off_note=drift_note,
             )
             if self.sim is not None:
                 if not self.sim.table_set:
@@ -394,6 +399,23 @@ class VergenceSystem:
                 self._recorder.attach_cursor(cursor)
         self.record_event("control_started", {"participant_id": participant_id, "calibration_id": record.id})
         return self.control_state()
+
+    def _drift_estimator(
+        self, model: GPCalibration | PolynomialCalibration | GlintCorrected
+    ) -> tuple[DriftEstimator | None, str]:
+        """The live drift correction for ``model``, or None and why it is off."""
+        c = self.settings.control
+        if not c.drift_correction:
+            return None, "off (setting control.drift_correction)"
+        if isinstance(model, GlintCorrected):
+            return None, "not needed: the calibration uses glints, which measure the head's drift"
+        params = DriftParams(
+            max_shift_px=c.drift_max_shift_px,
+            max_dispersion_px=c.fixation_dispersion_px,
+            confidence=c.same_target_confidence,
+            max_sd_cm=c.max_gaze_sd_cm,
+        )
+        return DriftEstimator(model, params), ""
 
     def stop_control(self, reason: str = "stopped by the operator") -> ControlState:
         with self._lock:

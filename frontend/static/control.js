@@ -77,6 +77,13 @@ function describeCommand(c) {
   return `${c.kind} · t = ${fmt(c.t_s)} s`;
 }
 
+function describeDrift(d, now) {
+  if (!d) return "–";
+  if (!d.on) return d.note;
+  const when = d.updated_t_s === null ? "never" : `${fmt(now - d.updated_t_s)} s ago (t = ${fmt(d.updated_t_s)} s)`;
+  return `on · ${fmt(d.correction_cm)} cm at the gaze point · last updated ${when}`;
+}
+
 const PHASE_TEXT = {
   waiting: "waiting — the arm holds until the participant fixates a new target.",
   moving: "moving to the fixated target.",
@@ -116,6 +123,8 @@ function render(s) {
   const arm = s.arm || {};
   $("#gripper").replaceChildren(el("span", { class: `badge ${arm.gripper === "closed" ? "badge-pending" : "badge-neutral"}` }, arm.gripper || "–"));
   $("#arm").textContent = arm.ee_xyz_cm ? `${arm.stopped ? "stopped" : arm.moving ? "moving" : "still"} at (${fmtVec(arm.ee_xyz_cm)}) cm` : "–";
+
+  $("#drift").textContent = describeDrift(s.drift, s.now_s);
 
   const events = (s.events || []).slice().reverse();
   const log = $("#events");
