@@ -21,11 +21,13 @@ Rules that refuse a moment (the correction is never learnt from an ambiguous one
 its reason:
 
 1. ``too_few``: fewer than ``min_samples`` valid samples. A short window's median is noise.
-2. ``blink``: a pupil was lost in the window. Around a blink the lids distort the pupil
-   centres and the eye may move; what follows is another fixation.
+2. ``blink``: a pupil was lost for longer than ``max_gap_s`` in the window. Around a blink the
+   lids distort the pupil centres and the eye may move; what follows is another fixation. A
+   single lost frame (the detector missing one image, ~1 % of frames) is only left out.
 3. ``arm_moving`` (grasp): the arm moved during the fixation, or is still on its way. The
    participant may be looking ahead of it or at where it is going.
-4. ``not_a_fixation`` (grasp): the pupils spread more than ``max_dispersion_px``: the eye moved.
+4. ``not_a_fixation`` (grasp): the pupils spread more than ``max_dispersion_px`` (5th to 95th
+   percentile, so a glint taken for the pupil in one frame does not count): the eye moved.
 5. ``uncertain``: the calibration's sd is above the safety gate (``max_sd_cm``). Outside what
    the calibration covers its errors are not a head shift, and a shift fitted there would
    distort everywhere else.
@@ -83,6 +85,7 @@ class DriftParams:
     min_pursuit_speed_cm_s: float = 2.0  # its mean speed [cm/s]
     min_correlation: float = 0.9  # estimate vs gripper along the path
     max_lag_s: float = 0.2  # pursuit lag searched (the eye trails a moving target) [s]
+    max_gap_s: float = 0.05  # a longer loss of a pupil is a blink (blinks last 0.1-0.4 s) [s]
 
     def __post_init__(self) -> None:
         if not 0.0 < self.blend <= 1.0:
@@ -137,6 +140,24 @@ class DriftState:
     updates: int
 
 
+def _longest_gap_s(window: Sequence[TrackedSample]) -> float:
+    """The longest stretch of ``window`` without both pupils [s] (first lost to next seen)."""
+    longest, lost_since = 0.0, None
+    for s in window:
+        if not s.sample.both_valid:
+            lost_since = s.t_s if lost_since is None else lost_since
+        elif lost_since is not None:
+            longest, lost_since = max(longest, s.t_s - lost_since), None
+    if lost_since is not None:
+        longest = max(longest, window[-1].t_s - lost_since + 1e-3)
+    return longest
+
+
+def _spread(xy: np.ndarray) -> float:
+    lo, hi = np.percentile(xy, [5.0, 95.0], axis=0)
+    return float(np.max(hi - lo))
+
+
 def _valid(window: Sequence[TrackedSample]) -> list[TrackedSample]:
     return [s for s in window if s.sample.both_valid and s.gaze is not None]
 
@@ -179,8 +200,8 @@ class DriftEstimator:
         def skip(code: str, reason: str) -> DriftSkipped:
             return DriftSkipped(t_s, "grasp", code, reason)
 
-        if any(not s.sample.both_valid for s in window):
-            return skip("blink", "a pupil was lost during the fixation")
+        if _longest_gap_s(window) > p.max_gap_s:
+            return skip("blink", "a pupil was lost during the fixation (a blink)")
         valid = _valid(window)
         if len(valid) < p.min_samples:
             return skip("too_few", f"{len(valid)} samples of the fixation, {p.min_samples} needed")
@@ -189,7 +210,7 @@ class DriftEstimator:
         ) > p.still_tolerance_cm:
             return skip("arm_moving", "the arm moved during the fixation")
         left, right = _pupils(valid)
-        spread = max(float(np.ptp(left, axis=0).max()), float(np.ptp(right, axis=0).max()))
+        spread = max(_spread(left), _spread(right))
         if spread > p.max_dispersion_px:
             return skip("not_a_fixation", f"the pupils moved {spread:.0f} px during it")
         target = np.array(valid[-1].arm_xyz_cm)
@@ -202,8 +223,8 @@ class DriftEstimator:
         def skip(code: str, reason: str) -> DriftSkipped:
             return DriftSkipped(t_s, "pursuit", code, reason)
 
-        if any(not s.sample.both_valid for s in window):
-            return skip("blink", "a pupil was lost during the pursuit")
+        if _longest_gap_s(window) > p.max_gap_s:
+            return skip("blink", "a pupil was lost during the pursuit (a blink)")
         valid = _valid(window)
         if len(valid) < p.min_samples:
             return skip("too_few", f"{len(valid)} samples, {p.min_samples} needed")

@@ -205,8 +205,8 @@ def test_a_window_with_a_blink_or_too_few_samples_is_not_learnt(params) -> None:
     estimator = DriftEstimator(_calibration(params))
     target = Vec3(0.0, 30.0, 12.0)
     window = _with_gaze(estimator, _window(params, HeadPose.default(params), target, 40, 0.0))
-    lost = dataclasses.replace(window[10], sample=dataclasses.replace(window[10].sample, left=PupilObs(0.0, 0.0, False)))
-    blink = estimator.from_grasp([*window[:10], lost, *window[11:]], 1.0)
+    lost = [dataclasses.replace(s, sample=dataclasses.replace(s.sample, left=PupilObs(0.0, 0.0, False))) for s in window[10:22]]
+    blink = estimator.from_grasp([*window[:10], *lost, *window[22:]], 1.0)  # 0.1 s without a pupil
     short = estimator.from_grasp(window[:10], 1.0)
     moving = estimator.from_grasp([dataclasses.replace(s, arm_moving=True) for s in window], 1.0)
     assert [getattr(r, "code", None) for r in (blink, short, moving)] == ["blink", "too_few", "arm_moving"]
