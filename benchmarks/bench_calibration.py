@@ -386,7 +386,14 @@ def main(argv: list[str] | None = None) -> int:
                     f"{model_name} {100 * (1 - gp_val.mean() / b.mean()):.0f} % lower (target: <= 1.0 cm, >= 30 % lower)"
                 )
             worst = max(float(np.nanmax(sc.val.error_cm)) for sc in per[model_name])
-            print(f"  {model_name}: worst validation fixation {worst:.2f} cm")
+            cover = float(np.nanmean([sc.val.coverage_95 for sc in per[model_name]]))
+            unflagged = sum(sc.val.n_unflagged_over(3.0) or 0 for sc in per[model_name])
+            n_fix = sum(int(np.isfinite(sc.val.error_cm).sum()) for sc in per[model_name])
+            print(
+                f"  {model_name}: worst validation fixation {worst:.2f} cm; 95 % interval covers {100 * cover:.0f} % "
+                f"of fixations (target >= 90 %); {unflagged} of {n_fix} fixations over 3 cm off with the target "
+                "outside their 95 % interval (target: none)"
+            )
         over = sum(sc.split.n_over_4cm for sc in per["gp"])
         outside = sum(sc.split.n_over_4cm_outside_95 for sc in per["gp"])
         n_test = sum(sc.split.n_test for sc in per["gp"])

@@ -235,10 +235,29 @@ class FixationEvaluation:
         over = self.error_cm > OUTLIER_CM
         return int(np.sum(over & _outside_95(self.true_cm, self.predicted_cm, self.sd_cm)))
 
+    @property
+    def coverage_95(self) -> float:
+        """Share of the scored fixations inside the model's 95 % region (NaN without sd)."""
+        if self.sd_cm is None:
+            return math.nan
+        ok = np.isfinite(self.error_cm)
+        if not ok.any():
+            return math.nan
+        return float(np.mean(~_outside_95(self.true_cm[ok], self.predicted_cm[ok], self.sd_cm[ok])))
+
+    def n_unflagged_over(self, limit_cm: float) -> int | None:
+        """Fixations off by more than ``limit_cm`` whose 95 % region does not reach the target:
+        the confident wrong answers the safety gate cannot catch (issue 14: none over 3 cm)."""
+        if self.sd_cm is None:
+            return None
+        over = self.error_cm > limit_cm
+        return int(np.sum(over & _outside_95(self.true_cm, self.predicted_cm, self.sd_cm)))
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "method": self.method,
             **self.summary.to_dict(),
+            "coverage_95": _num(self.coverage_95),
             "n_fixations": int(self.true_cm.shape[0]),
             "n_missing": self.n_missing,
             "n_over_4cm": self.n_over_4cm,
