@@ -270,6 +270,8 @@ class GPCalibration:
         self._offset_xy = (float(self._offset[0]), float(self._offset[1]))
         self._drift_var = None if parts.drift_var is None else np.asarray(parts.drift_var, dtype=np.float64)
         self._box_lo, self._box_hi, self._extrap_cm = _extrapolation_box(parts)
+        # The live path's copy as (lo, hi) float pairs per input: a few comparisons per sample.
+        self._box_pairs = tuple((float(a), float(b)) for a, b in zip(self._box_lo, self._box_hi, strict=True))
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -341,9 +343,15 @@ class GPCalibration:
         """Live path: the low-rank posterior, tens of microseconds per sample."""
         if not sample.both_valid:
             return None
+        return self.predict_xy(
+            sample.t_s, sample.left.x_px, sample.left.y_px, sample.right.x_px, sample.right.y_px
+        )
+
+    def predict_xy(self, t_s: float, left_x: float, left_y: float, right_x: float, right_y: float) -> GazePoint | None:
+        """``predict_one`` on plain pupil coordinates [px] (None where one is not finite)."""
         ox, oy = self._offset_xy
-        lx, ly = sample.left.x_px - ox, sample.left.y_px - oy
-        rx, ry = sample.right.x_px - ox, sample.right.y_px - oy
+        lx, ly = left_x - ox, left_y - oy
+        rx, ry = right_x - ox, right_y - oy
         if not (math.isfinite(lx) and math.isfinite(ly) and math.isfinite(rx) and math.isfinite(ry)):
             return None
         # Plain floats for the tiny feature vector: cheaper than a dozen NumPy calls.
@@ -401,16 +409,15 @@ class GPCalibration:
             # Delta method, as OutputTransform.inverse_sd.
             var = (d * sd_t[0] * b1) ** 2 + (d * sd_t[1] * b2) ** 2 + (d * d * sd_t[2] * ray) ** 2
             sd = np.sqrt(var)
-        lo, hi = self._box_lo, self._box_hi
         d2 = 0.0
-        for zi, a, b in ((z0, lo[0], hi[0]), (z1, lo[1], hi[1]), (z2, lo[2], hi[2]), (z3, lo[3], hi[3])):
+        for zi, (a, b) in zip((z0, z1, z2, z3), self._box_pairs, strict=True):
             e = a - zi if zi < a else zi - b if zi > b else 0.0
             d2 += e * e
         if d2 > 0.0:  # beyond what the calibration saw: the uncertainty grows with the distance
             d = math.sqrt(d2)
             sd = np.sqrt(sd * sd + (d * self._extrap_cm) ** 2)
         return GazePoint(
-            sample.t_s,
+            t_s,
             Vec3(float(xyz[0]), float(xyz[1]), float(xyz[2])),
             Vec3(float(sd[0]), float(sd[1]), float(sd[2])),
         )
@@ -665,16 +672,20 @@ class GlintCorrected:
 
     def predict_one(self, sample: BinocularSample) -> GazePoint | None:
         t = sample.t_s
-        shifted = []
+        left, right = sample.left, sample.right
         # Each eye's head estimate takes every frame of that eye, as in files, whether or not
         # the other eye was seen in it.
-        for eye, obs in ((0, sample.left), (1, sample.right)):
-            hx, hy = self._live.shift(eye, t, obs.x_px, obs.y_px, obs.cr_x_px, obs.cr_y_px)
-            # Built directly (dataclasses.replace costs several microseconds on the hot path).
-            shifted.append(PupilObs(obs.x_px - hx, obs.y_px - hy, obs.valid, obs.confidence, obs.diameter_px))
+        lhx, lhy = self._live.shift(0, t, left.x_px, left.y_px, left.cr_x_px, left.cr_y_px)
+        rhx, rhy = self._live.shift(1, t, right.x_px, right.y_px, right.cr_x_px, right.cr_y_px)
         if not sample.both_valid:
             return None
-        return self.model.predict_one(BinocularSample(t, shifted[0], shifted[1]))
+        if isinstance(self.model, GPCalibration):  # plain floats: no objects on the hot path
+            return self.model.predict_xy(t, left.x_px - lhx, left.y_px - lhy, right.x_px - rhx, right.y_px - rhy)
+        return self.model.predict_one(
+            BinocularSample(
+                t, PupilObs(left.x_px - lhx, left.y_px - lhy, True), PupilObs(right.x_px - rhx, right.y_px - rhy, True)
+            )
+        )
 
     @property
     def head_shift_px(self) -> tuple[tuple[float, float], tuple[float, float]]:
