@@ -18,7 +18,8 @@ drift during the calibration averages out of it, being unrelated to where the ma
 
 Why not feed P - G to the gaze model directly: P - G carries about half the pupil's signal
 for an eye rotation and the noise of both features, so its gaze estimate is about twice as
-noisy (measured in ``benchmarks/bench_calibration.py``). The head moves slowly in a chin rest
+noisy (measured on 3 simulated participants: 1.71 cm with drift, 1.26 cm without, against
+1.80 and 0.45 cm for pupils alone; BENCHMARKS.md). The head moves slowly in a chin rest
 (drift over tens of seconds) while the noise is white per frame, so the per-frame head shift
 is smoothed over ``time_constant_s`` (a causal exponential average, the same live and in
 files) and only that is taken out of the pupils; the gaze model keeps the pupils' precision.
@@ -112,7 +113,7 @@ class GlintHeadCorrection:
 
     def head_shift_px(self, eye: int, pupil: FloatArray, glint: FloatArray) -> FloatArray:
         """Per-frame head shift [px] (n, 2) seen by one eye's camera (0 left, 1 right); NaN rows
-        where either feature is missing."""
+        where either feature is missing or the pupil-glint vector is outside the calibrated box."""
         coef = self.coef_left if eye == 0 else self.coef_right
         box = self.box_left if eye == 0 else self.box_right
         v = pupil - glint

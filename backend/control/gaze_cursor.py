@@ -204,7 +204,11 @@ class GazeCursor:
         # Judged where it would send the arm, as the last target was: an estimate just below the
         # table and the target snapped onto it are one place, not 1-2 cm apart.
         point = self._onto_volume(point)
-        if self._is_current_target(point):
+        # Only a usable estimate can be "the same target": one too uncertain to command lies
+        # within its own uncertainty of almost anywhere, and would be dropped without a word.
+        # It goes to the supervisor, which refuses it and says why.
+        usable = point.sd_norm_cm <= self.supervisor.max_sd_cm
+        if usable and self._is_current_target(point):
             return None  # the same target, seen again within its uncertainty: not a new command
         if busy:
             self._log(ControlEvent(t, "inhibited", "fixation ignored: the arm is still moving"))

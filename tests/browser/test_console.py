@@ -21,7 +21,9 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 # Simulated time runs this many times faster than the wall clock; the calibration is short.
 TIME_SCALE = 4.0
-CALIBRATION = {"duration_s": 20.0, "countdown_s": 2.0, "validation_points": 3, "validation_hold_s": 1.0}
+# 40 s of path: a shorter one leaves the table's edge uncalibrated, and the sd (issue 14)
+# rightly refuses a cube there.
+CALIBRATION = {"duration_s": 40.0, "countdown_s": 2.0, "validation_points": 3, "validation_hold_s": 1.0}
 
 
 @pytest.fixture(scope="module")

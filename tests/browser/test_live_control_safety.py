@@ -21,7 +21,9 @@ from tests.browser.conftest import ServedApp, api_request, free_port
 pytestmark = pytest.mark.browser
 
 TIME_SCALE = 4.0
-CALIBRATION = {"duration_s": 30.0, "countdown_s": 1.0, "validation_points": 3, "validation_hold_s": 1.0}
+# 40 s of path: a shorter one leaves the table's edge uncalibrated, and the sd (issue 14)
+# rightly refuses a cube there.
+CALIBRATION = {"duration_s": 40.0, "countdown_s": 1.0, "validation_points": 3, "validation_hold_s": 1.0}
 
 
 @pytest.fixture(scope="module")

@@ -262,3 +262,17 @@ def test_a_target_the_arm_cannot_reach_is_commanded_once_not_again_on_every_fixa
     assert cursor.snapshot().phase == "at_target"
     world.attend(Vec3(-8.0, 30.0, 15.0))  # a new target still moves it
     assert len([c for c in run(4.0) if c.kind == "move"]) == 1
+
+
+def test_an_estimate_too_uncertain_to_command_is_refused_with_its_reason_not_dropped(rig) -> None:  # type: ignore[no-untyped-def]
+    """A CI walk-through sat for 60 s with no move and no word: fixations with a 10 cm sd lay
+    'within their uncertainty' of the arm and were taken for the same place, silently."""
+    world, cursor, _sup, arm, run = rig
+    cursor.mapper = _OffsetEstimate(cursor.mapper, sd_cm=5.0, offset_cm=Vec3(0.0, 0.0, 0.0))
+    here = arm.state().ee_xyz_cm
+    world.attend(Vec3(here.x + 4.0, here.y, here.z))  # 4 cm from the gripper: within 5 cm sds of it
+    moves = [c for c in _fixate_with_blinks(world, run, 4.0) if c.kind == "move"]
+    assert moves == []
+    snap = cursor.snapshot()
+    assert snap.last_refusal is not None and "gaze uncertainty" in snap.last_refusal.detail
+    assert snap.refusal_count >= 2  # every fixation was judged, and counted
