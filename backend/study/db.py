@@ -84,8 +84,17 @@ def utcnow() -> dt.datetime:
     return dt.datetime.now(dt.UTC).replace(tzinfo=None)
 
 
+# How long a SQLite connection waits for another's write lock before "database is locked" [s].
+# Python's default is 5 s. Switching a new file to WAL, or reading while another process
+# migrates it, can take longer than that on a loaded machine: a concurrent opener failed in CI.
+_SQLITE_BUSY_TIMEOUT_S = 60.0
+
+
 def connect(url: str) -> Engine:
-    engine = create_engine(url, pool_pre_ping=not url.startswith("sqlite"))
+    if url.startswith("sqlite"):
+        engine = create_engine(url, connect_args={"timeout": _SQLITE_BUSY_TIMEOUT_S})
+    else:
+        engine = create_engine(url, pool_pre_ping=True)
     if url.startswith("sqlite"):
         event.listen(engine, "connect", _sqlite_pragmas)
     return engine
