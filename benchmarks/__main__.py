@@ -8,6 +8,7 @@ import sys
 BENCHMARKS = (
     "benchmarks.bench_calibration",
     "benchmarks.bench_drift",
+    "benchmarks.bench_wizard",
     "benchmarks.bench_live_latency",
     "benchmarks.bench_events",
     "benchmarks.bench_reaching",
