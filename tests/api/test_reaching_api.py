@@ -300,7 +300,10 @@ def test_a_stopped_or_emergency_stopped_run_logs_how_it_ended(long_run_client: T
         client.post("/api/v1/reaching/estop/reset")
     events = client.get(f"/api/v1/sessions/{sid}/events").json()["items"]
     ends = [e["detail"] for e in events if e["kind"] == "reaching_run_ended"]
-    assert [e["ended_by"] for e in ends] == ["emergency stop", "stopped"]
+    # Each run logged how it ended. Not in order: without the app's threads the session clock
+    # stands still, so both runs start at the same session time and the log's order by time
+    # depends on how long each ran (it flipped once in CI).
+    assert sorted(e["ended_by"] for e in ends) == ["emergency stop", "stopped"]
     assert all(e["duration_s"] > 0 and "reaching_run_id" not in e for e in ends)
     assert [e["kind"] for e in events].count("reaching_run_started") == 2
     # Abandoned runs are no results, but what they recorded is in the session's streams.
