@@ -50,7 +50,7 @@ more than that is a moved participant, who should be recalibrated).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -200,11 +200,9 @@ class DriftEstimator:
         def skip(code: str, reason: str) -> DriftSkipped:
             return DriftSkipped(t_s, "grasp", code, reason)
 
-        if _longest_gap_s(window) > p.max_gap_s:
-            return skip("blink", "a pupil was lost during the fixation (a blink)")
-        valid = _valid(window)
-        if len(valid) < p.min_samples:
-            return skip("too_few", f"{len(valid)} samples of the fixation, {p.min_samples} needed")
+        valid = self._enough_clean_samples(window, "the fixation", skip)
+        if isinstance(valid, DriftSkipped):
+            return valid
         if any(s.arm_moving for s in valid) or max(
             s.arm_xyz_cm.distance_to(valid[-1].arm_xyz_cm) for s in valid
         ) > p.still_tolerance_cm:
@@ -216,6 +214,17 @@ class DriftEstimator:
         target = np.array(valid[-1].arm_xyz_cm)
         return self._learn(valid, np.repeat(target[None, :], len(valid), axis=0), "grasp", t_s)
 
+    def _enough_clean_samples(
+        self, window: Sequence[TrackedSample], what: str, skip: Callable[[str, str], DriftSkipped]
+    ) -> list[TrackedSample] | DriftSkipped:
+        """Rules 1 and 2, shared by both kinds of moment: no blink in ``window``, enough valid samples."""
+        if _longest_gap_s(window) > self.params.max_gap_s:
+            return skip("blink", f"a pupil was lost during {what} (a blink)")
+        valid = _valid(window)
+        if len(valid) < self.params.min_samples:
+            return skip("too_few", f"{len(valid)} samples of {what}, {self.params.min_samples} needed")
+        return valid
+
     def from_pursuit(self, window: Sequence[TrackedSample], t_s: float) -> DriftUpdate | DriftSkipped:
         """A window while the arm moved: used only if the estimate followed the gripper."""
         p = self.params
@@ -223,11 +232,9 @@ class DriftEstimator:
         def skip(code: str, reason: str) -> DriftSkipped:
             return DriftSkipped(t_s, "pursuit", code, reason)
 
-        if _longest_gap_s(window) > p.max_gap_s:
-            return skip("blink", "a pupil was lost during the pursuit (a blink)")
-        valid = _valid(window)
-        if len(valid) < p.min_samples:
-            return skip("too_few", f"{len(valid)} samples, {p.min_samples} needed")
+        valid = self._enough_clean_samples(window, "the pursuit", skip)
+        if isinstance(valid, DriftSkipped):
+            return valid
         if not all(s.arm_moving for s in valid):
             return skip("not_pursuit", "the arm stood still in part of the window")
         t = np.array([s.t_s for s in valid])
