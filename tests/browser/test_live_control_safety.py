@@ -107,18 +107,29 @@ def test_start_waits_one_object_one_move_refusals_counted_and_reset_starts_nothi
     flow.wink_until_gripper_logged(page)
     assert any("close" in e for e in _events(page, "gripper"))
 
-    # 4. Looking away: refused once, then counted, not a line every half second.
+    # 4. Looking away: refused once, then counted, not a line every half second. The cube's own
+    # estimates may already have been refused by the same rule (it sits near the volume's edge),
+    # and then the look-away's refusals continue that run: no new line at all.
     def outside() -> list[str]:
         return [e for e in _events(page, "refused") if "outside the work volume" in e]
 
+    def refusal() -> dict[str, Any]:
+        return api_request(base, "/control/state")["last_refusal"] or {"reason": "", "count": 0, "t_s": 0.0}
+
     before = len(outside())
     page.get_by_role("button", name="Nothing (look away)").click()
-    page.wait_for_function(
-        "() => /outside the work volume/.test(document.querySelector('#last-refusal').textContent)",
-        timeout=60_000,
-    )
+    # A fixation on the cube that ends with the saccade away is not the look-away's; one on
+    # nothing in particular needs at least the dwell time.
+    looked_away_s = api_request(base, "/control/state")["now_s"] + 1.0
+    deadline = time.monotonic() + 60.0
+    while not ("outside the work volume" in (r := refusal())["reason"] and r["t_s"] > looked_away_s):
+        assert time.monotonic() < deadline, f"looking away was never refused: {r}"
+        time.sleep(0.2)
+    first = r["count"]
     time.sleep(24.0 / TIME_SCALE)
-    assert len(outside()) == before + 1, outside()
+    r = refusal()
+    assert "outside the work volume" in r["reason"] and r["count"] > first, r
+    assert before <= len(outside()) <= before + 1, outside()
     assert "times in a row" in page.locator("#last-refusal").inner_text()
     flow.shot(page, artifacts, "safety_02_refusals_counted")
 
