@@ -26,6 +26,7 @@ from backend.types import (
     EyeCommand,
     EyeState,
     Frame,
+    HeadPoseSample,
     ImuSample,
     MarkerSample,
     PlaneGazeSample,
@@ -133,6 +134,20 @@ class EyeCamera(Device, Protocol):
     def height_px(self) -> int: ...
 
     def poll(self) -> Sequence[Frame]: ...
+
+
+@runtime_checkable
+class HeadPoseSource(Device, Protocol):
+    """The participant's head pose in the targets' frame (issue 14): a motion-capture rigid body
+    on the head, or the simulated participant's head. Eye cameras fixed in the room cannot tell
+    a head movement from an eye rotation; this says which it was."""
+
+    @property
+    def nominal_rate_hz(self) -> float: ...
+
+    def poll(self) -> Sequence[HeadPoseSample]:
+        """Every pose since the last call, oldest first."""
+        ...
 
 
 @runtime_checkable

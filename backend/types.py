@@ -81,6 +81,9 @@ class BinocularSample:
     t_s: float
     left: PupilObs
     right: PupilObs
+    # The head pose paired with this frame pair (the newest at or before it), where a head
+    # pose source is configured; None otherwise.
+    head_pose: HeadPoseSample | None = None
 
     @property
     def both_valid(self) -> bool:
@@ -94,6 +97,28 @@ class MarkerSample:
     t_s: float
     xyz_cm: Vec3
     valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class HeadPoseSample:
+    """The participant's head pose in the targets' (world) frame, from motion capture or the
+    simulated participant.
+
+    ``position_cm`` is a point fixed to the head near the eyes and ``orientation_wxyz`` a unit
+    quaternion for a head frame fixed to it; which point and frame does not matter, as long as
+    calibration and live use share them (a rigid body's driver applies a once-measured offset).
+    ``valid`` False (body not tracked): the pose is NaN.
+    """
+
+    t_s: float
+    position_cm: Vec3
+    orientation_wxyz: tuple[float, float, float, float]
+    valid: bool = True
+
+    @staticmethod
+    def lost(t_s: float) -> HeadPoseSample:
+        nan = math.nan
+        return HeadPoseSample(t_s, Vec3(nan, nan, nan), (nan, nan, nan, nan), False)
 
 
 @dataclass(frozen=True, slots=True)

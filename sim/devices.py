@@ -11,6 +11,7 @@ from backend.types import (
     BinocularSample,
     DeviceHealth,
     DeviceStatus,
+    HeadPoseSample,
     MarkerSample,
     Vec3,
     WorkVolume,
@@ -83,6 +84,25 @@ class SimMarkerSource(_SimDevice):
 
     def _detail(self) -> str:
         return f"{self.nominal_rate_hz:.0f} Hz, latency {self.world.marker_latency_s * 1000:.0f} ms"
+
+
+class SimHeadPoseSource(_SimDevice):
+    """The simulated participant's head pose, as a motion-capture rigid body on the head reports
+    it (the cyclopean point and the head frame, ~0.1 mm and 0.05 deg of noise)."""
+
+    kind = "head pose (simulated motion capture)"
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__(world, "sim-head")
+        self.nominal_rate_hz = world.participant.camera_rate_hz
+
+    def poll(self) -> list[HeadPoseSample]:
+        samples = self.world.drain_head_poses()
+        return samples if self._open else []
+
+    def _detail(self) -> str:
+        support = self.world.participant.params.head_support.replace("_", " ")
+        return f"{self.nominal_rate_hz:.0f} Hz, participant {support}"
 
 
 class SimArm(_SimDevice):

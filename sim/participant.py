@@ -43,7 +43,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, PupilObs, Vec3
+from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, HeadPoseSample, PupilObs, Vec3
 from sim.oculomotor import DesiredAngles, Oculomotor, OculomotorParams, RandomStream
 
 logger = logging.getLogger(__name__)
@@ -186,6 +186,24 @@ class ParticipantParams:
     strabismus_up_deg: float = 0.0
     # --- head (cyclopean point = midpoint of the rotation centres), world cm ---
     head_position_cm: Vec3 = Vec3(0.0, 75.0, 25.0)
+    # "chin_rest": the head held, only ``NoiseParams``' drift of tenths of a mm. "free": no
+    # rest; the drift below, plus voluntary head movements (issue 14): now and then the
+    # participant shifts and turns the head to a new resting pose, a minimum-jerk movement
+    # (Flash & Hogan 1985, J Neurosci 5:1688). Sizes are assumptions for a seated person
+    # at a table (a few cm and degrees); ``head_free_setup`` also widens the cameras' field.
+    head_support: Literal["chin_rest", "free"] = "chin_rest"
+    head_free_drift_mm: float = 1.5
+    head_free_drift_deg: float = 0.5
+    head_free_drift_time_constant_s: float = 10.0
+    head_move_interval_mean_s: float = 8.0
+    head_move_duration_s: float = 0.8
+    head_move_range_cm: float = 1.5  # each axis, around the setup pose: uniform in +-range
+    head_move_range_deg: float = 4.0  # yaw, pitch and roll: uniform in +-range
+    # A head-pose source (motion capture on the head) reports the pose with this noise per
+    # sample: ~0.1 mm and 0.05 deg are typical of a small rigid body in OptiTrack / Vicon
+    # rooms (issue 14; assumption within the vendors' sub-mm specifications).
+    head_pose_noise_mm: float = 0.1
+    head_pose_noise_deg: float = 0.05
     # Where the participant looks before the first target (the work volume's centre).
     rest_target_cm: Vec3 = DEFAULT_WORK_VOLUME.centre_cm
     # --- eye cameras (GT3D: two PS3 Eye cameras, 320x240 at 120 Hz; paper 000) ---
@@ -242,6 +260,12 @@ class ParticipantParams:
             raise ValueError(f"pupil_diameter_mm must be in [1, 9], got {self.pupil_diameter_mm}")
         if self.camera_distance_mm <= self.rotation_centre_to_pupil_mm + 5.0:
             raise ValueError("camera_distance_mm must leave at least 5 mm in front of the pupil")
+        if self.head_support not in ("chin_rest", "free"):
+            raise ValueError(f"head_support must be 'chin_rest' or 'free', got {self.head_support!r}")
+        if self.head_move_interval_mean_s <= 0 or self.head_move_duration_s <= 0:
+            raise ValueError("head_move_interval_mean_s and head_move_duration_s must be > 0")
+        if min(self.head_move_range_cm, self.head_move_range_deg, self.head_pose_noise_mm, self.head_pose_noise_deg) < 0:
+            raise ValueError("head movement ranges and head pose noise must be >= 0")
         if self.image_width_px < 2 or self.image_height_px < 2 or self.camera_rate_hz <= 0:
             raise ValueError("image size and camera rate must be positive")
         if not 0.0 < self.lid_cover_lost_fraction <= 1.0:
@@ -292,6 +316,12 @@ class ParticipantParams:
     def with_noise(self, noise: NoiseParams) -> ParticipantParams:
         return dataclasses.replace(self, noise=noise)
 
+    def head_free_setup(self) -> ParticipantParams:
+        """This participant without a chin rest. The cameras stay fixed in the room, so they are
+        zoomed out to 4 px/mm (an 80 x 60 mm field at the eye, like a remote tracker's) to keep
+        the pupils in view while the head moves by centimetres."""
+        return dataclasses.replace(self, head_support="free", camera_scale_px_per_mm=4.0)
+
 
 class PixelXY(NamedTuple):
     """An image position [px], origin at the top-left pixel's centre, x right, y down."""
@@ -323,6 +353,34 @@ def _rotation_zxy(yaw_deg: float, pitch_deg: float, roll_deg: float) -> Mat3:
         a[6],
         a[7],
         a[8],
+    )
+
+
+def _quaternion_wxyz(r: Mat3) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of a row-major rotation matrix (Shepperd's method)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r
+    tr = m00 + m11 + m22
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    if m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    if m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+
+
+def _quat_mul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
     )
 
 
@@ -700,6 +758,10 @@ def project_glints(
     return out[0], out[1]
 
 
+def params_free(params: ParticipantParams) -> bool:
+    return params.head_support == "free"
+
+
 class SimParticipant:
     """A simulated participant in front of two fixed eye cameras, stepped in simulated time.
 
@@ -713,7 +775,8 @@ class SimParticipant:
         self.camera_rate_hz: float = params.camera_rate_hz
         self._eyes = _eyes_for(params)
         # Children are derived by index: adding a stream leaves the earlier ones' draws as they were.
-        s_oc, s_meas, s_art, s_head, s_glint = np.random.SeedSequence([seed, 0x51A7]).spawn(5)
+        s_oc, s_meas, s_art, s_head, s_glint, s_pose = np.random.SeedSequence([seed, 0x51A7]).spawn(6)
+        self._pose_draws = RandomStream(np.random.default_rng(s_pose))
         self._glint_draws = RandomStream(np.random.default_rng(s_glint))
         self._meas = RandomStream(np.random.default_rng(s_meas))
         self._art = RandomStream(np.random.default_rng(s_art))
@@ -733,6 +796,11 @@ class SimParticipant:
         head = params.head_position_cm
         self._head_pos: tuple[float, float, float] = (head[0], head[1], head[2])
         self._head_rot: Mat3 = _IDENTITY
+        # Voluntary head movement (head-free only): from pose a to pose b over [start, end].
+        self._move_from = (0.0,) * 6
+        self._move_to = (0.0,) * 6
+        self._move_start_s = self._move_end_s = -math.inf
+        self._next_move_s = math.inf
         self._pupil_dev_mm = 0.0
         # Lid events per eye: (lost_start_s, lost_end_s); the lid is moving just before and after.
         self._lids: tuple[list[tuple[float, float]], list[tuple[float, float]]] = ([], [])
@@ -793,6 +861,8 @@ class SimParticipant:
             self.oculomotor.start(t_s, _desired(self._eyes, self._head_pos, self._head_rot, self._target))
             if self._blink_rate_per_s > 0:
                 self._next_blink_onset_s = t_s + self._art.exponential(1.0 / self._blink_rate_per_s)
+            if params_free(self.params):
+                self._next_move_s = t_s + self._head_draws.exponential(self.params.head_move_interval_mean_s)
         else:
             dt = t_s - self._t_s
             if not dt > 0:
@@ -807,17 +877,29 @@ class SimParticipant:
         return BinocularSample(t_s, left, right)
 
     def _drift(self, dt: float) -> None:
-        noise = self.params.noise
+        p = self.params
+        noise = p.noise
         g = self._head_draws
-        if noise.head_translation_sd_mm > 0 or noise.head_rotation_sd_deg > 0:
-            a = math.exp(-dt / noise.head_drift_time_constant_s)
+        free = params_free(p)
+        # Head free: a larger, faster drift (no rest holds it), scaled with the noise like the
+        # chin-rest drift (NoiseParams.zero() stills it as well).
+        scale = noise.head_translation_sd_mm / 0.3 if free else 1.0
+        sd_mm = p.head_free_drift_mm * scale if free else noise.head_translation_sd_mm
+        sd_deg = p.head_free_drift_deg * scale if free else noise.head_rotation_sd_deg
+        tau = p.head_free_drift_time_constant_s if free else noise.head_drift_time_constant_s
+        if free:
+            self._voluntary_head_move(self._t_s if self._t_s is not None else 0.0)
+        if sd_mm > 0 or sd_deg > 0:
+            a = math.exp(-dt / tau)
             q = math.sqrt(1.0 - a * a)
-            st = q * noise.head_translation_sd_mm / _MM_PER_CM
-            sr = q * noise.head_rotation_sd_deg
+            st = q * sd_mm / _MM_PER_CM
+            sr = q * sd_deg
             d, w = self._drift_cm, self._drift_deg
             for i in range(3):
                 d[i] = a * d[i] + st * g.normal()
                 w[i] = a * w[i] + sr * g.normal()
+            self._update_head_pose()
+        elif free:
             self._update_head_pose()
         if noise.pupil_unrest_sd_mm > 0:
             a = math.exp(-dt / noise.pupil_unrest_time_constant_s)
@@ -825,12 +907,39 @@ class SimParticipant:
                 a * self._pupil_dev_mm + math.sqrt(1.0 - a * a) * noise.pupil_unrest_sd_mm * g.normal()
             )
 
+    def _voluntary_head_move(self, t_s: float) -> None:
+        """Start a new head movement when one is due: to a pose drawn uniformly in the ranges."""
+        p = self.params
+        if t_s < self._next_move_s:
+            return
+        g = self._head_draws
+        now = self._voluntary_pose(t_s)
+        r_cm, r_deg = p.head_move_range_cm, p.head_move_range_deg
+        self._move_from = now
+        self._move_to = tuple(r * (2.0 * g.uniform() - 1.0) for r in (r_cm, r_cm, r_cm, r_deg, r_deg, r_deg))  # type: ignore[assignment]
+        self._move_start_s = t_s
+        self._move_end_s = t_s + p.head_move_duration_s
+        self._next_move_s = self._move_end_s + g.exponential(p.head_move_interval_mean_s)
+
+    def _voluntary_pose(self, t_s: float) -> tuple[float, ...]:
+        """The voluntary part of the head pose now: (x, y, z) cm and (yaw, pitch, roll) deg."""
+        if t_s >= self._move_end_s:
+            return self._move_to
+        u = (t_s - self._move_start_s) / (self._move_end_s - self._move_start_s)
+        s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)  # minimum jerk, 0 -> 1
+        return tuple(a + s * (b - a) for a, b in zip(self._move_from, self._move_to, strict=True))
+
     def _update_head_pose(self) -> None:
         base = self.params.head_position_cm
         d, o = self._drift_cm, self._offset_cm
-        self._head_pos = (base[0] + d[0] + o[0], base[1] + d[1] + o[1], base[2] + d[2] + o[2])
+        v = self._voluntary_pose(self._t_s) if self._t_s is not None and params_free(self.params) else (0.0,) * 6
+        self._head_pos = (
+            base[0] + d[0] + o[0] + v[0],
+            base[1] + d[1] + o[1] + v[1],
+            base[2] + d[2] + o[2] + v[2],
+        )
         w, ow = self._drift_deg, self._offset_deg
-        self._head_rot = _rotation_zxy(w[0] + ow[0], w[1] + ow[1], w[2] + ow[2])
+        self._head_rot = _rotation_zxy(w[0] + ow[0] + v[3], w[1] + ow[1] + v[4], w[2] + ow[2] + v[5])
 
     def _spontaneous_blinks(self, t_s: float) -> None:
         p = self.params
@@ -971,6 +1080,21 @@ class SimParticipant:
     def head_pose(self) -> HeadPose:
         """The current head pose (drift and offset included)."""
         return HeadPose(Vec3(*self._head_pos), self._head_rot)
+
+    def measure_head_pose(self, t_s: float) -> HeadPoseSample:
+        """The head pose as a head-mounted motion-capture body reports it: the cyclopean point
+        and the head frame, with ``head_pose_noise_mm`` / ``_deg`` of noise (own random stream)."""
+        p, g = self.params, self._pose_draws
+        sd_cm, sd_rad = p.head_pose_noise_mm / _MM_PER_CM, p.head_pose_noise_deg * _DEG
+        pos = tuple(v + sd_cm * g.normal() for v in self._head_pos)
+        q = _quaternion_wxyz(self._head_rot)
+        # A small random rotation (rotation vector of sd_rad per axis) composed with the true one.
+        rx, ry, rz = (sd_rad * g.normal() for _ in range(3))
+        n = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if n > 0:
+            sn = math.sin(n / 2) / n
+            q = _quat_mul((math.cos(n / 2), rx * sn, ry * sn, rz * sn), q)
+        return HeadPoseSample(t_s, Vec3(*pos), q)
 
     @property
     def eye_centres_world_cm(self) -> tuple[Vec3, Vec3]:

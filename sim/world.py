@@ -21,7 +21,7 @@ import mujoco
 
 from backend.clock import SimClock
 from backend.errors import ConflictError, NotFoundError
-from backend.types import BinocularSample, MarkerSample, Vec3
+from backend.types import BinocularSample, HeadPoseSample, MarkerSample, Vec3
 from sim.arm_sim import ArmSim
 from sim.participant import SimParticipant
 
@@ -58,6 +58,8 @@ class SimWorld:
         # Marker samples wait here until their arrival time (measurement + latency).
         self._marker_in_flight: deque[MarkerSample] = deque()
         self._marker_out: deque[MarkerSample] = deque(maxlen=100_000)
+        # The head pose as motion capture on the head would report it, with each camera frame.
+        self._head_out: deque[HeadPoseSample] = deque(maxlen=100_000)
         self._attending: str | None = None
         self._point: Vec3 | None = None
         self._table_set = True
@@ -172,6 +174,7 @@ class SimWorld:
                 self.clock.advance_to(now)
                 while self._next_frame_s <= now + 1e-12:
                     self._gaze_out.append(self.participant.step(self._next_frame_s, self._gaze_target_cm()))
+                    self._head_out.append(self.participant.measure_head_pose(self._next_frame_s))
                     self._next_frame_s += self._camera_period_s
                 while self._next_marker_s <= now + 1e-12:
                     self._marker_in_flight.append(
@@ -185,6 +188,12 @@ class SimWorld:
         with self.lock:
             out = list(self._gaze_out)
             self._gaze_out.clear()
+            return out
+
+    def drain_head_poses(self) -> list[HeadPoseSample]:
+        with self.lock:
+            out = list(self._head_out)
+            self._head_out.clear()
             return out
 
     def drain_markers(self) -> list[MarkerSample]:

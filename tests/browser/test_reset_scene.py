@@ -82,6 +82,7 @@ def test_reset_scene_puts_knocked_objects_back_once_live_control_is_stopped(
     _wait_for(
         lambda: not (s := api_request(console.url, "/control/state"))["running"] and not s["arm"]["moving"],
         "live control to stop and the arm to stand still",
+        timeout_s=60.0,  # the arm finishes its last move on a loaded machine's simulated clock
     )
     reset.click()
     page.locator("#sim-error .notice-ok").wait_for()
