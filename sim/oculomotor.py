@@ -232,6 +232,27 @@ class Oculomotor:
         self._hist.clear()
         self._hist.append((t_s, *desired))
 
+    def counter_rotate(self, delta: DesiredAngles) -> None:
+        """The vestibulo-ocular reflex: the head moved, and the eyes turn by ``delta`` in the
+        head (version and vergence) to keep the same point on the fovea. Modelled as ideal
+        (gain 1, no latency; the rotational VOR's gain is ~0.95-1 with a visible target and its
+        latency ~10 ms, Leigh & Zee 2015, The Neurology of Eye Movements, ch. 2). The desired
+        angles' history moves with it, so pursuit and vergence do not read the head's movement
+        as the target's."""
+        if not any(delta):
+            return
+        self.version_az_deg += delta[0]
+        self.version_el_deg += delta[1]
+        self.vergence_h_deg += delta[2]
+        self.vergence_v_deg += delta[3]
+        self._hist = deque((h[0], h[1] + delta[0], h[2] + delta[1], h[3] + delta[2], h[4] + delta[3]) for h in self._hist)
+        if self._prev_delayed_version is not None:
+            a, e = self._prev_delayed_version
+            self._prev_delayed_version = (a + delta[0], e + delta[1])
+        if self._prev_delayed_vergence is not None:
+            h, v = self._prev_delayed_vergence
+            self._prev_delayed_vergence = (h + delta[2], v + delta[3])
+
     def _delayed(self, t_q: float) -> tuple[float, float, float, float]:
         """Desired angles at time t_q, linearly interpolated in the history."""
         hist = self._hist

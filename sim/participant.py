@@ -317,10 +317,19 @@ class ParticipantParams:
         return dataclasses.replace(self, noise=noise)
 
     def head_free_setup(self) -> ParticipantParams:
-        """This participant without a chin rest. The cameras stay fixed in the room, so they are
-        zoomed out to 4 px/mm (an 80 x 60 mm field at the eye, like a remote tracker's) to keep
-        the pupils in view while the head moves by centimetres."""
-        return dataclasses.replace(self, head_support="free", camera_scale_px_per_mm=4.0)
+        """This participant without a chin rest. The cameras stay fixed in the room, so their
+        field must hold the pupils while the head moves by centimetres: the PS3 Eye's 640 x 480
+        mode (60 Hz) at 8 px/mm gives an 80 x 60 mm field at the eye, like a remote tracker's.
+        (At 320 x 240 the same field leaves 4 px/mm, and the pupils' pixel noise alone then
+        costs about 1.1 cm per fixation with a still head: measured, bench_head's docstring.)"""
+        return dataclasses.replace(
+            self,
+            head_support="free",
+            image_width_px=640,
+            image_height_px=480,
+            camera_rate_hz=60.0,
+            camera_scale_px_per_mm=8.0,
+        )
 
 
 class PixelXY(NamedTuple):
@@ -797,8 +806,8 @@ class SimParticipant:
         self._head_pos: tuple[float, float, float] = (head[0], head[1], head[2])
         self._head_rot: Mat3 = _IDENTITY
         # Voluntary head movement (head-free only): from pose a to pose b over [start, end].
-        self._move_from = (0.0,) * 6
-        self._move_to = (0.0,) * 6
+        self._move_from: tuple[float, ...] = (0.0,) * 6
+        self._move_to: tuple[float, ...] = (0.0,) * 6
         self._move_start_s = self._move_end_s = -math.inf
         self._next_move_s = math.inf
         self._pupil_dev_mm = 0.0
@@ -868,8 +877,13 @@ class SimParticipant:
             if not dt > 0:
                 raise ValueError(f"step times must increase: {t_s} after {self._t_s}")
             self._t_s = t_s
+            before = _desired(self._eyes, self._head_pos, self._head_rot, self._target)
             self._drift(dt)
-            self.oculomotor.step(t_s, _desired(self._eyes, self._head_pos, self._head_rot, self._target))
+            after = _desired(self._eyes, self._head_pos, self._head_rot, self._target)
+            self.oculomotor.counter_rotate(
+                (after[0] - before[0], after[1] - before[1], after[2] - before[2], after[3] - before[3])
+            )
+            self.oculomotor.step(t_s, after)
         self._spontaneous_blinks(t_s)
         la, le, ra, re = self._eye_angles()
         left = self._observe(0, t_s, la, le)
@@ -916,7 +930,7 @@ class SimParticipant:
         now = self._voluntary_pose(t_s)
         r_cm, r_deg = p.head_move_range_cm, p.head_move_range_deg
         self._move_from = now
-        self._move_to = tuple(r * (2.0 * g.uniform() - 1.0) for r in (r_cm, r_cm, r_cm, r_deg, r_deg, r_deg))  # type: ignore[assignment]
+        self._move_to = tuple(r * (2.0 * g.uniform() - 1.0) for r in (r_cm, r_cm, r_cm, r_deg, r_deg, r_deg))
         self._move_start_s = t_s
         self._move_end_s = t_s + p.head_move_duration_s
         self._next_move_s = self._move_end_s + g.exponential(p.head_move_interval_mean_s)

@@ -10,9 +10,10 @@ glint-measured head shift out of the pupils when at least half the rows with bot
 have both glints, and stores the correction in the model (``GlintCorrected``); ``pupil``
 ignores the glints, ``pupil+cr`` insists on them. ``predict`` with such a model needs the
 glint columns in INPUT and the rows in time order (the correction is causal); a model
-fitted on pupils alone ignores glint columns. Head pose columns are checked (all seven or
-none, unit quaternions) but this version calibrates without them: ``fit`` says so on
-stderr and records ``info["head_pose_columns"] = "ignored"`` in the model.
+fitted on pupils alone ignores glint columns. With the head pose columns (all seven or none,
+unit quaternions), ``auto`` prefers the head pose (``backend.calibration.head``: each eye's
+camera geometry takes the head's movement out, and the model is ``HeadCorrected``);
+``pupil+head`` insists on it, and ``predict`` with such a model needs the head pose columns.
 
 Exit status: 0 on success, 2 when an input is wrong (the message on stderr names the
 file, line and column and says what to do; no output file is written), 1 when the data
@@ -39,6 +40,7 @@ from backend.calibration.csvio import (
     read_table,
     write_predictions,
 )
+from backend.calibration.head import HeadCorrection
 from backend.calibration.model import (
     INPUT_KINDS,
     METHODS,
@@ -46,8 +48,10 @@ from backend.calibration.model import (
     CalibrationData,
     FitOptions,
     GlintCorrected,
+    HeadCorrected,
     fit_calibration,
     load_model,
+    with_correction,
     with_inputs,
 )
 from backend.errors import CalibrationError, InputDataError, VergenceError
@@ -68,10 +72,6 @@ def _warn(msg: str) -> None:
 
 
 INPUT_CHOICES = ("auto", *INPUT_KINDS)
-_HEAD_POSE_IGNORED = (
-    "head pose columns ({cols}) were read and checked, but this version calibrates without head pose: "
-    "the model is fitted on the {what}, and a head that moves after the calibration {effect}"
-)
 
 
 def run_fit(
@@ -96,6 +96,11 @@ def run_fit(
         raise InputDataError(f"unknown inputs {inputs!r}; use one of {', '.join(INPUT_CHOICES)}")
     table = read_table(train_path, with_targets=True, time_order="strict", groups=(GLINTS, HEAD_POSE))
     assert table.target_xyz_cm is not None
+    if inputs == "pupil+head" and table.head_xyz_cm is None:
+        raise InputDataError(
+            f"{train_path}: --inputs pupil+head needs the head pose columns {', '.join(HEAD_POSE_COLUMNS)}, and the "
+            "header has none of them. Add them, or use --inputs auto or pupil"
+        )
     if inputs == "pupil+cr" and table.left_cr_px is None:
         raise InputDataError(
             f"{train_path}: --inputs pupil+cr needs the glint columns {', '.join(GLINT_COLUMNS)}, and the header "
@@ -122,24 +127,16 @@ def run_fit(
         table.target_xyz_cm,
         table.left_cr_px,
         table.right_cr_px,
+        table.head_xyz_cm,
+        table.head_quat_wxyz,
     )
     try:
         data, correction = with_inputs(data, inputs)
     except CalibrationError as exc:
         raise CalibrationError(f"{train_path}: {exc}") from exc
-    used = "pupil" if correction is None else "pupil+cr"
-    head_ignored = table.head_xyz_cm is not None
-    if head_ignored:
-        _warn(
-            f"{train_path}: "
-            + _HEAD_POSE_IGNORED.format(
-                cols=", ".join(HEAD_POSE_COLUMNS),
-                what="pupils and glints" if correction is not None else "pupils alone",
-                effect="moves the gaze beyond what the glints correct"
-                if correction is not None
-                else "moves the gaze",
-            )
-        )
+    used = "pupil" if correction is None else "pupil+head" if isinstance(correction, HeadCorrection) else "pupil+cr"
+    if used == "pupil+head" and table.left_cr_px is not None and not quiet:
+        _out("glint columns not used: with the head pose, the head model takes the head's movement out")
     t0 = time.perf_counter()
     last = [-1.0]
 
@@ -154,16 +151,14 @@ def run_fit(
         )
     except CalibrationError as exc:
         raise CalibrationError(f"{train_path}: {exc}") from exc
-    if head_ignored:
-        model.info["head_pose_columns"] = "ignored"
-    stored = model if correction is None else GlintCorrected(model, correction)
+    stored = with_correction(model, correction)
     atomic_write_bytes(out_path, stored.to_bytes())
     info = model.info
     summary = {
         "method": method,
         "inputs": used,
         "glint_share": glint_share,
-        "head_pose": "ignored" if head_ignored else None,
+        "head_pose": "used" if used == "pupil+head" else None if table.head_xyz_cm is None else "not used",
         "rows": len(table),
         "points": info.get("n_points"),
         "outliers": info.get("n_outliers"),
@@ -182,6 +177,8 @@ def run_fit(
 
 
 def _describe_inputs(used: str, asked: str, glint_share: float | None) -> str:
+    if used == "pupil+head":
+        return "pupils and the head pose (the head model takes the head's movement out)"
     if used == "pupil+cr":
         return f"pupils and glints (both glints on {glint_share or 0.0:.0%} of the rows with both pupils)"
     if glint_share is None:
@@ -204,15 +201,19 @@ def run_predict(model_path: str, input_path: str, out_path: str, *, quiet: bool 
     except CalibrationError as exc:
         raise CalibrationError(f"{model_path}: {exc}") from exc
     uses_glints = isinstance(model, GlintCorrected)
-    require = (
-        {
-            GLINTS: f"The calibration {model_path} was fitted with glints: add the columns "
+    require = {}
+    if uses_glints:
+        require[GLINTS] = (
+            f"The calibration {model_path} was fitted with glints: add the columns "
             f"{', '.join(GLINT_COLUMNS)} (cells empty where no glint was found), or use a calibration "
             "fitted on pupils alone (`vergence calibration fit --inputs pupil`)"
-        }
-        if uses_glints
-        else {}
-    )
+        )
+    if isinstance(model, HeadCorrected):
+        require[HEAD_POSE] = (
+            f"The calibration {model_path} was fitted with the head pose: add the columns "
+            f"{', '.join(HEAD_POSE_COLUMNS)} (cells empty where the head was not tracked), or use a calibration "
+            "fitted without it (`vergence calibration fit --inputs pupil`)"
+        )
     table = read_table(
         input_path, with_targets=False, time_order="nondecreasing" if uses_glints else "any", require=require
     )
@@ -224,12 +225,16 @@ def run_predict(model_path: str, input_path: str, out_path: str, *, quiet: bool 
             left_cr_px=table.left_cr_px,
             right_cr_px=table.right_cr_px,
         )
+    elif isinstance(model, HeadCorrected):
+        mean, sd = model.predict(
+            table.left_xy_px, table.right_xy_px, head_xyz_cm=table.head_xyz_cm, head_q_wxyz=table.head_quat_wxyz
+        )
     else:
         mean, sd = model.predict(table.left_xy_px, table.right_xy_px)
         if table.has_columns(GLINTS) and not quiet:
             _out(f"glint columns ignored: {model_path} was fitted on pupils alone")
-    if table.has_columns(HEAD_POSE):
-        _warn(f"{input_path}: head pose columns ignored: this version's calibrations do not use head pose")
+    if table.has_columns(HEAD_POSE) and not isinstance(model, HeadCorrected):
+        _warn(f"{input_path}: head pose columns ignored: {model_path} was fitted without the head pose")
     write_predictions(out_path, table.t_text, mean, sd)
     n_pred = int(np.sum(np.all(np.isfinite(mean), axis=1)))
     if not quiet:
@@ -277,8 +282,8 @@ def _add_commands(sub: Any) -> None:
         "target_x_cm,target_y_cm,target_z_cm (pupil cells empty where that eye was not detected). Optional "
         "groups, all of a group's columns or none: glints left_cr_x_px,left_cr_y_px,right_cr_x_px,right_cr_y_px "
         "(cells empty where no glint was found); head pose head_x_cm,head_y_cm,head_z_cm,head_qw,head_qx,"
-        "head_qy,head_qz (position of a head point near the eyes in the targets' frame, unit quaternion; read "
-        "and checked, but this version calibrates without them and warns so).",
+        "head_qy,head_qz (position of a head point near the eyes in the targets' frame, unit quaternion; "
+        "the head model then follows a head that moves, see --inputs).",
     )
     fit.add_argument("train", help="TRAIN.csv")
     fit.add_argument(
@@ -288,8 +293,8 @@ def _add_commands(sub: Any) -> None:
         "--inputs",
         choices=INPUT_CHOICES,
         default="auto",
-        help="auto (default: glints where at least half the rows with both pupils have them), "
-        "pupil (ignore glints) or pupil+cr (require glints)",
+        help="auto (default: the head pose where at least half the rows with both pupils have one, else glints "
+        "on the same rule), pupil (ignore both), pupil+cr (require glints) or pupil+head (require the head pose)",
     )
     fit.add_argument("--out", required=True, help="model file to write")
     fit.add_argument("--seed", type=int, default=0, help="random seed of the fit (subsets, restarts)")

@@ -21,7 +21,7 @@ keep the per-point arrays the console plots (true, predicted, sd).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -219,6 +219,12 @@ class FixationEvaluation:
         return self.summary.euclid_mean_cm
 
     @property
+    def worst_cm(self) -> float:
+        """The largest fixation error (NaN when none was scored): reported beside every mean."""
+        ok = np.isfinite(self.error_cm)
+        return float(np.max(self.error_cm[ok])) if ok.any() else math.nan
+
+    @property
     def n_missing(self) -> int:
         return int(np.sum(self.n_samples == 0))
 
@@ -278,9 +284,12 @@ def evaluate_fixations(
     windows: Sequence[FixationWindow],
     *,
     config: CollectionConfig | None = None,
+    row_inputs: Mapping[str, FloatArray] | None = None,
 ) -> FixationEvaluation:
     """Score ``model`` on static fixations: eye samples (full rate, NaN where a pupil is
-    missing) and the windows [start_s, end_s] in which each target was fixated."""
+    missing) and the windows [start_s, end_s] in which each target was fixated.
+    ``row_inputs``: further per-row inputs the model's ``predict`` takes by keyword (the head
+    pose of a ``HeadCorrected`` model), selected with the pupils."""
     t = np.asarray(t_s, dtype=np.float64)
     left = np.asarray(left_xy_px, dtype=np.float64)
     right = np.asarray(right_xy_px, dtype=np.float64)
@@ -321,7 +330,8 @@ def evaluate_fixations(
         sel = clean & (t >= w.start_s) & (t <= w.end_s)
         if not sel.any():
             continue
-        m, s = model.predict(left[sel], right[sel])
+        extra = {k: np.asarray(v)[sel] for k, v in (row_inputs or {}).items()}
+        m, s = model.predict(left[sel], right[sel], **extra)
         ok = np.all(np.isfinite(m), axis=1)
         counts[i] = int(ok.sum())
         if counts[i] == 0:

@@ -82,6 +82,7 @@ from backend.calibration.gp import (
     cover_points,
     fit_hyperparameters,
 )
+from backend.calibration.head import SD_PER_EXCESS_CM, HeadCorrection, quaternions_to_matrices
 from backend.calibration.robust import inlier_mask
 from backend.calibration.sync import estimate_column_lags, estimate_lag
 from backend.errors import CalibrationError
@@ -182,6 +183,10 @@ class CalibrationData:
     target_xyz_cm: FloatArray  # (n, 3)
     left_cr_px: FloatArray | None = None  # (n, 2)
     right_cr_px: FloatArray | None = None  # (n, 2)
+    # The head's pose per row (``HeadPoseSample``: a point near the eyes [cm] and a unit
+    # quaternion w, x, y, z), NaN where not tracked; None: no head pose source.
+    head_xyz_cm: FloatArray | None = None  # (n, 3)
+    head_q_wxyz: FloatArray | None = None  # (n, 4)
 
     def __post_init__(self) -> None:
         n = np.asarray(self.t_s).shape[0]
@@ -196,6 +201,11 @@ class CalibrationData:
         if self.left_cr_px is not None and self.right_cr_px is not None:
             shapes["left_cr_px"] = (np.asarray(self.left_cr_px).shape, (n, 2))
             shapes["right_cr_px"] = (np.asarray(self.right_cr_px).shape, (n, 2))
+        if (self.head_xyz_cm is None) != (self.head_q_wxyz is None):
+            raise CalibrationError("a head pose needs both its position and its orientation")
+        if self.head_xyz_cm is not None and self.head_q_wxyz is not None:
+            shapes["head_xyz_cm"] = (np.asarray(self.head_xyz_cm).shape, (n, 3))
+            shapes["head_q_wxyz"] = (np.asarray(self.head_q_wxyz).shape, (n, 4))
         for name, (got, want) in shapes.items():
             if got != want:
                 raise CalibrationError(f"{name} has shape {got}, expected {want}")
@@ -631,8 +641,9 @@ def estimate_pupil_offset(
     return delta
 
 
-# What a calibration takes as input: the pupil centres alone, or with each eye's glint.
-INPUT_KINDS = ("pupil", "pupil+cr")
+# What a calibration takes as input: the pupil centres alone, with each eye's glint, or with
+# the head's pose (``backend.calibration.head``).
+INPUT_KINDS = ("pupil", "pupil+cr", "pupil+head")
 # Share of the rows with both pupils that must also have both glints for "auto" to use them.
 _AUTO_GLINT_SHARE = 0.5
 
@@ -699,35 +710,215 @@ class GlintCorrected:
         return storage.pack(meta, {**arrays, **self.correction.to_arrays()})
 
 
+class HeadCorrected:
+    """A calibration fitted on pupils as seen with the head at its reference pose, the measured
+    head pose taken out by each eye's camera geometry (``backend.calibration.head``); its answer
+    is moved back with the eyes to where the head is, and its sd grows where the eyes are beyond
+    what the calibration saw."""
+
+    inputs = "pupil+head"
+
+    def __init__(self, model: GPCalibration | PolynomialCalibration, correction: HeadCorrection) -> None:
+        self.model = model
+        self.correction = correction
+        self.method = model.method
+        self.info = model.info
+        self.info["inputs"] = self.inputs
+        self.info["head_geometry_rms_px"] = [correction.left.rms_px, correction.right.rms_px]
+
+    def predict(
+        self,
+        left_xy_px: FloatArray,
+        right_xy_px: FloatArray,
+        *,
+        head_xyz_cm: FloatArray | None = None,
+        head_q_wxyz: FloatArray | None = None,
+        **_: Any,
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """Mean and sd (n, 3) [cm]; NaN rows where a pupil or the head pose is missing."""
+        if head_xyz_cm is None or head_q_wxyz is None:
+            raise CalibrationError(
+                "this calibration was fitted with the head pose: give it "
+                "(head_x_cm, head_y_cm, head_z_cm, head_qw, head_qx, head_qy, head_qz)"
+            )
+        left = np.asarray(left_xy_px, dtype=np.float64)
+        right = np.asarray(right_xy_px, dtype=np.float64)
+        hx = np.asarray(head_xyz_cm, dtype=np.float64)
+        hq = np.asarray(head_q_wxyz, dtype=np.float64)
+        n = left.shape[0]
+        mean = np.full((n, 3), np.nan)
+        sd = np.full((n, 3), np.nan)
+        ok = _valid_rows(left, right) & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
+        if not ok.any():
+            return mean, sd
+        rot = quaternions_to_matrices(hq[ok])
+        lr, rr = self.correction.to_reference(left[ok], right[ok], hx[ok], rot)
+        m0, s0 = self.model.predict(lr, rr)
+        good = np.all(np.isfinite(m0), axis=1)
+        moved = np.full_like(m0, np.nan)
+        moved[good] = self.correction.move_point(m0[good], hx[ok][good], rot[good], to_reference=False)
+        mean[ok] = moved
+        base_sd = s0 if s0 is not None else np.zeros_like(m0)
+        extra = SD_PER_EXCESS_CM * self.correction.excess_cm(hx[ok], rot)
+        sd[ok] = np.sqrt(base_sd**2 + extra[:, None] ** 2)
+        return mean, sd
+
+    def predict_one(self, sample: BinocularSample) -> GazePoint | None:
+        pose = sample.head_pose
+        if not sample.both_valid or pose is None or not pose.valid:
+            return None
+        m, s = self.predict(
+            np.array([[sample.left.x_px, sample.left.y_px]]),
+            np.array([[sample.right.x_px, sample.right.y_px]]),
+            head_xyz_cm=np.array([pose.position_cm], dtype=np.float64),
+            head_q_wxyz=np.array([pose.orientation_wxyz], dtype=np.float64),
+        )
+        if not np.all(np.isfinite(m[0])):
+            return None
+        assert s is not None
+        return GazePoint(sample.t_s, Vec3(*(float(v) for v in m[0])), Vec3(*(float(v) for v in s[0])))
+
+    def to_bytes(self) -> bytes:
+        meta, arrays = storage.unpack(self.model.to_bytes())
+        meta["inputs"] = self.inputs
+        return storage.pack(meta, {**arrays, **self.correction.to_arrays()})
+
+
+InputCorrection = GlintHeadCorrection | HeadCorrection
+
+
+# The head geometry (``backend.calibration.head``) is learnt from the head's own movement during
+# the calibration: a head held in a chin rest (tenths of a mm) leaves the camera's distance and
+# the eye centres nearly free, and a head that then moves by a centimetre is mis-placed by tens
+# of cm (bench_head). "auto" uses the head pose only when the head's position spanned this much
+# (5th to 95th percentile, on its widest axis).
+HEAD_SPAN_TO_LEARN_CM = 0.5
+
+
+def _head_span_cm(head_xyz_cm: FloatArray) -> float:
+    lo, hi = np.percentile(head_xyz_cm, [5.0, 95.0], axis=0)
+    return float(np.max(hi - lo))
+
+
+def _marker_lag_s(t: FloatArray, left: FloatArray, right: FloatArray, target: FloatArray) -> float:
+    """The target stream's lag behind the pupils [s] (0 where it cannot be told)."""
+    try:
+        est = estimate_lag(t, left, right, t, target)
+    except CalibrationError as exc:
+        log.info("head geometry: lag not estimated (%s)", exc)
+        return 0.0
+    return float(est.lag_s) if est.reliable else 0.0
+
+
+def _shifted(t: FloatArray, target: FloatArray, lag_s: float) -> FloatArray:
+    """The target stream read ``lag_s`` later (NaN beyond its end)."""
+    return np.column_stack([np.interp(t + lag_s, t, target[:, k], left=np.nan, right=np.nan) for k in range(3)])
+
+
+def _fit_head(data: CalibrationData, hx: FloatArray, hq: FloatArray) -> tuple[HeadCorrection, FloatArray]:
+    """The head geometry and each row's target where the eyes looked at that moment.
+
+    The geometry pairs a pupil with the head pose and the target of one instant, so the marker
+    stream's lag (0.3 s of motion-capture latency along a moving path would bend the fit) is
+    taken out first. With a free head the lag found on raw pupils is poor (the head's movement
+    hides the pursuit), so it is found again on the pupils the first geometry corrected, and
+    the geometry refitted on the better alignment."""
+    t = np.asarray(data.t_s, dtype=np.float64)
+    left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
+    target = np.asarray(data.target_xyz_cm, dtype=np.float64)
+    lag = _marker_lag_s(t, left, right, target)
+    head = HeadCorrection.fit(left, right, hx, hq, _shifted(t, target, lag))
+    ok = _valid_rows(left, right) & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
+    cl = np.full_like(left, np.nan)
+    cr = np.full_like(right, np.nan)
+    cl[ok], cr[ok] = head.to_reference(left[ok], right[ok], hx[ok], quaternions_to_matrices(hq[ok]))
+    shifted = _shifted(t, target, lag)
+    more = _marker_lag_s(t, cl, cr, np.where(np.isfinite(shifted), shifted, target))
+    if abs(more) > 0.005:
+        lag += more
+        head = HeadCorrection.fit(left, right, hx, hq, _shifted(t, target, lag))
+    log.info("head geometry fitted with the target %.0f ms later", lag * 1000)
+    return head, _shifted(t, target, lag)
+
+
 def with_inputs(
     data: CalibrationData, inputs: str = "auto"
-) -> tuple[CalibrationData, GlintHeadCorrection | None]:
-    """The rows a pupil model is fitted on, and the glint correction that made them (None for
-    pupils alone). ``inputs``: "pupil", "pupil+cr", or "auto" (glints where at least half of
-    the rows with both pupils have both glints)."""
+) -> tuple[CalibrationData, InputCorrection | None]:
+    """The rows a pupil model is fitted on, and the correction that made them (None for pupils
+    alone). ``inputs``: "pupil", "pupil+cr", "pupil+head", or "auto": the head pose where at
+    least half of the rows with both pupils have one (it follows a head that moves by
+    centimetres), else glints on the same rule, else pupils alone."""
     if inputs not in (*INPUT_KINDS, "auto"):
         raise CalibrationError(f"inputs must be one of {', '.join((*INPUT_KINDS, 'auto'))}, got {inputs!r}")
     if inputs == "pupil":
         return data, None
+    left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
+    pupils = _valid_rows(left, right)
+    enough = _AUTO_GLINT_SHARE * max(int(pupils.sum()), 1)
+    if inputs in ("pupil+head", "auto"):
+        if data.head_xyz_cm is None or data.head_q_wxyz is None:
+            if inputs == "pupil+head":
+                raise CalibrationError(
+                    "the head pose was asked for, but the recording has none: choose a head pose source "
+                    "on the Devices page and calibrate again, or calibrate without it"
+                )
+        else:
+            hx, hq = np.asarray(data.head_xyz_cm, dtype=np.float64), np.asarray(data.head_q_wxyz, dtype=np.float64)
+            tracked = pupils & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
+            span_cm = _head_span_cm(hx[tracked]) if tracked.any() else 0.0
+            learnable = span_cm >= HEAD_SPAN_TO_LEARN_CM
+            if inputs == "auto" and tracked.sum() >= enough and not learnable:
+                log.info(
+                    "head pose: the head moved only %.2f cm during the calibration, too little to learn its "
+                    "geometry from (%.1f cm needed); not used", span_cm, HEAD_SPAN_TO_LEARN_CM
+                )
+            if inputs == "pupil+head" or (tracked.sum() >= enough and learnable):
+                head, target = _fit_head(data, hx, hq)
+                # Rows are kept where the target is known (the shifted marker stream ends early);
+                # pupils count only with a head pose, and the target moves to the reference head
+                # with the pose interpolated over short tracking gaps (the marker stream must stay
+                # continuous for the lag and point selection that follow).
+                keep = np.all(np.isfinite(target), axis=1)
+                t = np.asarray(data.t_s, dtype=np.float64)
+                posed = np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
+                fx = np.column_stack([np.interp(t, t[posed], hx[posed, k]) for k in range(3)])
+                fq = np.column_stack([np.interp(t, t[posed], hq[posed, k]) for k in range(4)])
+                rot = quaternions_to_matrices(fq[keep])
+                ref_target = head.move_point(target[keep], fx[keep], rot, to_reference=True)
+                cl = np.full((int(keep.sum()), 2), np.nan)
+                cr = np.full((int(keep.sum()), 2), np.nan)
+                rows = tracked[keep]
+                cl[rows], cr[rows] = head.to_reference(left[keep][rows], right[keep][rows], fx[keep][rows], rot[rows])
+                return CalibrationData(t[keep], cl, cr, ref_target), head
+            log.info("head pose in %d of %d rows with both pupils: not used", tracked.sum(), pupils.sum())
     has = data.left_cr_px is not None and data.right_cr_px is not None
     if not has:
         if inputs == "pupil+cr":
             raise CalibrationError("glints were asked for, but the recording has none: calibrate on pupils alone")
         return data, None
     assert data.left_cr_px is not None and data.right_cr_px is not None
-    left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
     lcr, rcr = np.asarray(data.left_cr_px), np.asarray(data.right_cr_px)
-    pupils = _valid_rows(left, right)
     glints = pupils & _valid_rows(lcr, rcr)
-    if inputs == "auto" and glints.sum() < _AUTO_GLINT_SHARE * max(int(pupils.sum()), 1):
+    if inputs == "auto" and glints.sum() < enough:
         log.info("glints in %d of %d rows with both pupils: calibrating on pupils alone", glints.sum(), pupils.sum())
         return data, None
     correction = GlintHeadCorrection.fit(left, right, lcr, rcr)
-    cl, cr = correction.correct(np.asarray(data.t_s), left, right, lcr, rcr)
-    return CalibrationData(data.t_s, cl, cr, data.target_xyz_cm), correction
+    gl, gr = correction.correct(np.asarray(data.t_s), left, right, lcr, rcr)
+    return CalibrationData(data.t_s, gl, gr, data.target_xyz_cm), correction
 
 
-def load_model(data: bytes) -> GPCalibration | PolynomialCalibration | GlintCorrected:
+def with_correction(
+    model: GPCalibration | PolynomialCalibration, correction: InputCorrection | None
+) -> GPCalibration | PolynomialCalibration | GlintCorrected | HeadCorrected:
+    """The model to store and use: the fitted pupil model behind the correction its rows had."""
+    if correction is None:
+        return model
+    if isinstance(correction, HeadCorrection):
+        return HeadCorrected(model, correction)
+    return GlintCorrected(model, correction)
+
+
+def load_model(data: bytes) -> GPCalibration | PolynomialCalibration | GlintCorrected | HeadCorrected:
     """A model from ``to_bytes`` output; ``CalibrationError`` on a corrupt or foreign file."""
     meta, arrays = storage.unpack(data, METHODS)
     base: GPCalibration | PolynomialCalibration = (
@@ -738,6 +929,17 @@ def load_model(data: bytes) -> GPCalibration | PolynomialCalibration | GlintCorr
     inputs = meta.get("inputs", "pupil")
     if inputs == "pupil":
         return base
+    if inputs == "pupil+head":
+        return HeadCorrected(
+            base,
+            HeadCorrection.from_arrays(
+                storage.require(arrays, "head_eye_left", (16,)),
+                storage.require(arrays, "head_eye_right", (16,)),
+                storage.require(arrays, "head_ref_xyz", (3,)),
+                storage.require(arrays, "head_ref_rot", (3, 3)),
+                storage.require(arrays, "head_seen", (2, 2, 3)),
+            ),
+        )
     if inputs != "pupil+cr":
         raise CalibrationError(f"the calibration file's inputs {inputs!r} are not known to this version; fit a new one")
     correction = GlintHeadCorrection(
@@ -1139,5 +1341,7 @@ __all__ = [
     "fit_points",
     "load_model",
     "select_points",
+    "with_correction",
     "with_inputs",
+    "HeadCorrected",
 ]

@@ -18,13 +18,16 @@ from typing import Any
 import numpy as np
 
 from backend.calibration.evaluation import SplitEvaluation, evaluate_fixations, evaluate_split
+from backend.calibration.glints import GlintHeadCorrection
+from backend.calibration.head import HeadCorrection
 from backend.calibration.model import (
     CalibrationData,
     FitOptions,
-    GlintCorrected,
+    HeadCorrected,
     fit_calibration,
     fit_points,
     select_points,
+    with_correction,
     with_inputs,
 )
 from backend.calibration.trajectory import FixationWindow
@@ -88,6 +91,21 @@ def glint_arrays(samples: Sequence[BinocularSample]) -> tuple[np.ndarray, np.nda
     return left, right
 
 
+def head_arrays(samples: Sequence[BinocularSample]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(head_xyz_cm (n, 3), head_q_wxyz (n, 4)) paired with the samples, NaN where the head was
+    not tracked; None when no sample carries a head pose (no head pose source)."""
+    if not any(s.head_pose is not None for s in samples):
+        return None
+    n = len(samples)
+    xyz = np.full((n, 3), np.nan)
+    q = np.full((n, 4), np.nan)
+    for i, s in enumerate(samples):
+        if s.head_pose is not None and s.head_pose.valid:
+            xyz[i] = tuple(s.head_pose.position_cm)
+            q[i] = s.head_pose.orientation_wxyz
+    return xyz, q
+
+
 def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSample]) -> CalibrationData:
     """Full-rate rows: each eye sample with the marker interpolated at its time stamp.
 
@@ -106,11 +124,19 @@ def recording_to_data(eye: Sequence[BinocularSample], marker: Sequence[MarkerSam
         raise CalibrationError(
             "the eye and marker recordings do not overlap in time: check both devices' clocks"
         )
+    head = head_arrays(eye)
     t, left, right = t[keep], left[keep], right[keep]
     target = np.column_stack([np.interp(t, mt, mx[:, k]) for k in range(3)])
-    if glints is None:
-        return CalibrationData(t, left, right, target)
-    return CalibrationData(t, left, right, target, glints[0][keep], glints[1][keep])
+    return CalibrationData(
+        t,
+        left,
+        right,
+        target,
+        None if glints is None else glints[0][keep],
+        None if glints is None else glints[1][keep],
+        None if head is None else head[0][keep],
+        None if head is None else head[1][keep],
+    )
 
 
 def fit_and_evaluate(
@@ -142,9 +168,24 @@ def fit_and_evaluate(
     report["split"] = _metrics(split.to_dict())
     report["points"] = _point_counts(recording.accepted_during_run, len(points), model.info, split)
     v_t, v_left, v_right = pupil_arrays(recording.validation_eye)
-    report["inputs"] = "pupil" if correction is None else "pupil+cr"
+    report["inputs"] = (
+        "pupil" if correction is None else "pupil+head" if isinstance(correction, HeadCorrection) else "pupil+cr"
+    )
     report["glint_share"] = _glint_share(recording.eye)
-    if correction is not None:
+    v_head = head_arrays(recording.validation_eye)
+    if isinstance(correction, HeadCorrection) and v_head is None:
+        raise CalibrationError(
+            "the validation fixations have no head pose although the calibration had one: check the head pose source"
+        )
+
+    def scored(m: Any) -> Any:
+        """The model as validation asks it: behind the head correction where there is one."""
+        return HeadCorrected(m, correction) if isinstance(correction, HeadCorrection) else m
+
+    row_inputs = {"head_xyz_cm": v_head[0], "head_q_wxyz": v_head[1]} if v_head is not None and isinstance(correction, HeadCorrection) else None
+    # Glints correct the pupils here; with the head pose they stay as measured, and the bound
+    # model takes the head's movement out.
+    if isinstance(correction, GlintHeadCorrection):
         v_glints = glint_arrays(recording.validation_eye)
         if v_glints is None:
             raise CalibrationError(
@@ -152,7 +193,7 @@ def fit_and_evaluate(
             )
         v_left, v_right = correction.correct(v_t, v_left, v_right, *v_glints)
     windows = list(recording.validation_windows)
-    validation = evaluate_fixations(model, v_t, v_left, v_right, windows) if windows else None
+    validation = evaluate_fixations(scored(model), v_t, v_left, v_right, windows, row_inputs=row_inputs) if windows else None
     if validation is not None and validation.summary.n == 0:
         raise CalibrationError(
             "no validation fixation had both pupils tracked: check the eye cameras and redo the calibration"
@@ -166,7 +207,7 @@ def fit_and_evaluate(
             "split": _metrics(
                 evaluate_split(points, "poly", np.random.default_rng(seed), options=options).to_dict()
             ),
-            "validation": _metrics(evaluate_fixations(baseline, v_t, v_left, v_right, windows).to_dict())
+            "validation": _metrics(evaluate_fixations(scored(baseline), v_t, v_left, v_right, windows, row_inputs=row_inputs).to_dict())
             if windows
             else None,
         }
@@ -174,7 +215,7 @@ def fit_and_evaluate(
         report["baseline"] = None
     if progress is not None:
         progress(FitProgress("saving", 1.0))
-    stored = model if correction is None else GlintCorrected(model, correction)
+    stored = with_correction(model, correction)
     return FitResult(
         model_bytes=stored.to_bytes(),
         report=_json_safe(report),
