@@ -30,13 +30,14 @@ from backend.devices import Device
 
 log = logging.getLogger(__name__)
 
-Role = Literal["arm", "gaze", "plane_gaze", "marker", "imu", "eye_camera", "eye"]
-ROLES: tuple[Role, ...] = ("arm", "gaze", "plane_gaze", "marker", "imu", "eye_camera", "eye")
+Role = Literal["arm", "gaze", "plane_gaze", "marker", "head_pose", "imu", "eye_camera", "eye"]
+ROLES: tuple[Role, ...] = ("arm", "gaze", "plane_gaze", "marker", "head_pose", "imu", "eye_camera", "eye")
 ROLE_LABEL: dict[Role, str] = {
     "arm": "Robot arm",
     "gaze": "Binocular gaze (pupils)",
     "plane_gaze": "Gaze on the workspace plane",
     "marker": "Calibration marker",
+    "head_pose": "Head pose (motion capture on the head)",
     "imu": "IMU (bionic eye base)",
     "eye_camera": "Bionic eye camera",
     "eye": "Bionic eye mechanism",

@@ -145,7 +145,7 @@ def _manager(system: VergenceSystem) -> DeviceManager:
 
 
 def _sim_roles(system: VergenceSystem) -> list[RoleOut]:
-    by_role = {"gaze": system.gaze, "marker": system.marker, "arm": system.arm}
+    by_role = {"gaze": system.gaze, "marker": system.marker, "head_pose": system.head_pose, "arm": system.arm}
     out = []
     for role in ROLES:
         device = by_role.get(role)
@@ -207,7 +207,7 @@ def disconnect_role(role: Role, system: SystemDep) -> RoleOut:
 def _refuse_while_running(system: VergenceSystem, role: str) -> None:
     """Swapping a device under a running calibration or live control would change what the
     participant is driving mid-task: stop that first."""
-    if role not in ("gaze", "marker", "arm"):
+    if role not in ("gaze", "marker", "head_pose", "arm"):
         return
     run = system.calibration_run
     if run is not None and run.active:

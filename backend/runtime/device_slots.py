@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import Generic, TypeVar
 
 from backend.clock import Clock
-from backend.devices import ArmDevice, Device, GazeSource, MarkerSource
+from backend.devices import ArmDevice, Device, GazeSource, HeadPoseSource, MarkerSource
 from backend.errors import DeviceError
 from backend.types import (
     DEFAULT_WORK_VOLUME,
@@ -24,6 +24,7 @@ from backend.types import (
     DeviceHealth,
     DeviceStatus,
     GripperState,
+    HeadPoseSample,
     MarkerSample,
     Vec3,
     WorkVolume,
@@ -88,6 +89,34 @@ class GazeSlot(DeviceSlot[GazeSource]):
     def poll(self) -> Sequence[BinocularSample]:
         d = self._device
         return d.poll() if d is not None else ()
+
+
+class HeadPoseSlot(DeviceSlot[HeadPoseSource]):
+    """The head pose (motion capture on the head). Optional: without one the system works from
+    the eyes alone, and gaze samples carry no head pose."""
+
+    def __init__(self) -> None:
+        super().__init__("head_pose", "head pose source")
+
+    @property
+    def nominal_rate_hz(self) -> float:
+        d = self._device
+        return d.nominal_rate_hz if d is not None else 0.0
+
+    def poll(self) -> Sequence[HeadPoseSample]:
+        d = self._device
+        return d.poll() if d is not None else ()
+
+    def status(self) -> DeviceStatus:
+        if self._device is not None:
+            return super().status()
+        return DeviceStatus(
+            self.name,
+            self.role,
+            DeviceHealth.DISCONNECTED,
+            detail="No head pose source (optional): gaze is calibrated from the eyes alone. To track the head, "
+            "choose a driver for it on the Devices page and press Connect.",
+        )
 
 
 class MarkerSlot(DeviceSlot[MarkerSource]):

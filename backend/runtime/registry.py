@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 from backend.clock import Clock, MonotonicClock
 from backend.config import Settings
-from backend.devices import ArmDevice, GazeSource, MarkerSource
+from backend.devices import ArmDevice, GazeSource, HeadPoseSource, MarkerSource
 from backend.types import DEFAULT_WORK_VOLUME, WorkVolume
 
 if TYPE_CHECKING:
@@ -23,6 +23,8 @@ class Devices:
     arm: ArmDevice
     work_volume: WorkVolume
     sim_world: SimWorld | None = None
+    # The head pose (motion capture on the head), optional: None where the rig has none.
+    head_pose: HeadPoseSource | None = None
     # The hardware backend's per-role driver choice (None when everything is simulated).
     manager: DeviceManager | None = None
 
@@ -38,23 +40,31 @@ def build_devices(settings: Settings) -> Devices:
 def build_hardware_devices(settings: Settings) -> Devices:
     """Role slots on the host's monotonic clock; the device manager attaches the chosen drivers."""
     from backend.runtime.device_manager import DeviceManager
-    from backend.runtime.device_slots import ArmSlot, GazeSlot, MarkerSlot
+    from backend.runtime.device_slots import ArmSlot, GazeSlot, HeadPoseSlot, MarkerSlot
 
     clock = MonotonicClock()
     arm = ArmSlot(clock)
-    gaze, marker = GazeSlot(), MarkerSlot(arm)
+    gaze, marker, head_pose = GazeSlot(), MarkerSlot(arm), HeadPoseSlot()
     manager = DeviceManager(
-        settings.data_dir / "devices.json", clock, {"gaze": gaze, "marker": marker, "arm": arm}
+        settings.data_dir / "devices.json",
+        clock,
+        {"gaze": gaze, "marker": marker, "head_pose": head_pose, "arm": arm},
     )
     return Devices(
-        clock=clock, gaze=gaze, marker=marker, arm=arm, work_volume=DEFAULT_WORK_VOLUME, manager=manager
+        clock=clock,
+        gaze=gaze,
+        marker=marker,
+        arm=arm,
+        work_volume=DEFAULT_WORK_VOLUME,
+        manager=manager,
+        head_pose=head_pose,
     )
 
 
 def build_sim_devices(settings: Settings) -> Devices:
     from sim.arm_model import load_arm_model
     from sim.arm_sim import ArmSim
-    from sim.devices import SimArm, SimGazeSource, SimMarkerSource
+    from sim.devices import SimArm, SimGazeSource, SimHeadPoseSource, SimMarkerSource
     from sim.participant import ParticipantParams, SimParticipant
     from sim.world import SimWorld
 
@@ -69,4 +79,5 @@ def build_sim_devices(settings: Settings) -> Devices:
         arm=SimArm(world),
         work_volume=DEFAULT_WORK_VOLUME,
         sim_world=world,
+        head_pose=SimHeadPoseSource(world),
     )

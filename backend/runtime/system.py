@@ -4,7 +4,9 @@ This is the service layer the API and the 3-D view call. It owns every thread:
 - ``sim`` (simulated backend only): advances the simulated world, paced to the wall
   clock times ``sim.time_scale``;
 - ``gaze`` and ``marker``: poll their device and publish samples on the bus, where the
-  calibration collector and the live gaze cursor consume them;
+  calibration collector and the live gaze cursor consume them; where a head pose source is
+  configured, the gaze loop polls it first and gives every gaze frame the newest valid head
+  pose at or before it (``backend.runtime.head_pose``);
 - ``control``: the calibration run's set-points, the gaze watchdog, arrival checks;
 - ``view``: snapshots to the Viser scene;
 - ``recorder`` (while a session is recorded, ``start_recording``): polls the arm for the
@@ -20,7 +22,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,14 +33,24 @@ from backend.control.approach import ApproachArm
 from backend.control.drift_correction import DriftEstimator, DriftParams
 from backend.control.gaze_cursor import CursorSnapshot, GazeCursor
 from backend.control.safety import SafetySupervisor
-from backend.devices import ArmDevice, GazeSource, MarkerSource
+from backend.devices import ArmDevice, Device, GazeSource, HeadPoseSource, MarkerSource
 from backend.errors import ConflictError, NotFoundError
 from backend.runtime.bus import Topic
 from backend.runtime.calibration_run import CalibrationProgress, CalibrationRun
+from backend.runtime.device_slots import HeadPoseSlot
+from backend.runtime.head_pose import HeadPoseBuffer
 from backend.runtime.loops import FixedRateLoop
 from backend.runtime.recorder import SessionRecorder
 from backend.study.store import Store
-from backend.types import ArmState, BinocularSample, DeviceHealth, DeviceStatus, MarkerSample, WorkVolume
+from backend.types import (
+    ArmState,
+    BinocularSample,
+    DeviceHealth,
+    DeviceStatus,
+    HeadPoseSample,
+    MarkerSample,
+    WorkVolume,
+)
 
 if TYPE_CHECKING:
     from hardware.lsl import LslOutlets
@@ -87,6 +99,9 @@ class VergenceSystem:
         self.gaze: GazeSource = self.devices.gaze
         self.marker: MarkerSource = self.devices.marker
         self.arm: ArmDevice = self.devices.arm
+        # The head pose source as built (a slot on hardware, whether or not a driver is attached).
+        self._head_pose_source: HeadPoseSource | None = self.devices.head_pose
+        self.head_poses = HeadPoseBuffer()
         self.sim = self.devices.sim_world
         self.device_manager = self.devices.manager
         if self.device_manager is not None:
@@ -96,6 +111,7 @@ class VergenceSystem:
         self.supervisor = SafetySupervisor(self.volume, c.max_gaze_sd_cm, c.max_speed_cm_s, c.gaze_watchdog_s)
         self.gaze_topic: Topic[BinocularSample] = Topic("gaze")
         self.marker_topic: Topic[MarkerSample] = Topic("marker")
+        self.head_pose_topic: Topic[HeadPoseSample] = Topic("head_pose")
         self._lock = threading.RLock()
         self._calibration: CalibrationRun | None = None
         self._cursor: GazeCursor | None = None
@@ -108,9 +124,22 @@ class VergenceSystem:
         self._recorder: SessionRecorder | None = None
         self.lsl_outlets: LslOutlets | None = None
 
+    @property
+    def head_pose(self) -> HeadPoseSource | None:
+        """The head pose source in use, or None where there is none (hardware: no driver connected
+        for the head pose role). Where there is one, every gaze sample carries its paired pose."""
+        source = self._head_pose_source
+        if isinstance(source, HeadPoseSlot) and source.device is None:
+            return None
+        return source
+
+    def _devices(self) -> tuple[Device, ...]:
+        head = self._head_pose_source
+        return (self.gaze, self.marker, self.arm) + ((head,) if head is not None else ())
+
     # -- lifecycle ----------------------------------------------------------------------
     def open(self) -> None:
-        for device in (self.gaze, self.marker, self.arm):
+        for device in self._devices():
             device.open()
 
     def start_threads(self) -> None:
@@ -144,7 +173,7 @@ class VergenceSystem:
         self._loops.clear()
         if self._recorder is not None:
             self.stop_recording()
-        for device in (self.gaze, self.marker, self.arm):
+        for device in self._devices():
             try:
                 device.close()
             except Exception:
@@ -217,7 +246,16 @@ class VergenceSystem:
         self.sim.advance_to(target)
 
     def tick_gaze(self) -> None:
-        self.gaze_topic.publish(self.gaze.poll())
+        head = self.head_pose
+        if head is None:
+            self.gaze_topic.publish(self.gaze.poll())
+            return
+        # The head poses first, so that a gaze frame finds the pose of its own instant.
+        poses = head.poll()
+        self.head_poses.add(poses)
+        self.head_pose_topic.publish(poses)
+        pair = self.head_poses.pair
+        self.gaze_topic.publish([replace(s, head_pose=pair(s.t_s)) for s in self.gaze.poll()])
 
     def tick_marker(self) -> None:
         self.marker_topic.publish(self.marker.poll())
@@ -265,6 +303,11 @@ class VergenceSystem:
                     status.name, status.kind, status.health, rate, status.detail, status.extra
                 )
             out.append(status)
+        head = self._head_pose_source
+        if head is not None:
+            status = head.status()
+            rate = self.head_poses.rate_hz(self.clock.now()) if self.head_pose is not None else 0.0
+            out.append(DeviceStatus(status.name, status.kind, status.health, rate, status.detail, status.extra))
         outlets = self.lsl_outlets
         if outlets is not None:
             out.append(

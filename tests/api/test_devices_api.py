@@ -51,7 +51,7 @@ def test_the_catalogue_lists_every_driver_by_role_with_why_it_cannot_be_used(sim
 
 def test_the_simulated_console_shows_its_twins_and_refuses_driver_choices(sim_client: TestClient) -> None:
     roles = {r["role"]: r for r in sim_client.get("/api/v1/devices/roles").json()}
-    assert set(roles) == {"gaze", "marker", "arm"}
+    assert set(roles) == {"gaze", "marker", "head_pose", "arm"}
     assert all(r["driver"] == "sim" and r["device"]["health"] == "ok" for r in roles.values())
     r = sim_client.put("/api/v1/devices/roles/arm", json={"driver": "widowx-armlink", "options": {}})
     assert r.status_code == 409
@@ -60,8 +60,9 @@ def test_the_simulated_console_shows_its_twins_and_refuses_driver_choices(sim_cl
 
 def test_a_hardware_console_starts_with_no_devices_and_says_what_to_do(hw_client: TestClient) -> None:
     roles = {r["role"]: r for r in hw_client.get("/api/v1/devices/roles").json()}
-    assert {"arm", "gaze", "marker", "imu", "eye_camera"} <= set(roles)
+    assert {"arm", "gaze", "marker", "head_pose", "imu", "eye_camera"} <= set(roles)
     assert all(r["state"] == "unassigned" for r in roles.values())
+    assert roles["head_pose"]["label"] == "Head pose (motion capture on the head)"
     assert roles["arm"]["device"]["health"] == "disconnected"
     assert "Devices page" in hw_client.get("/api/v1/devices").json()[0]["detail"]
     # Nothing to calibrate with: refused with what to connect, not a crash.
