@@ -119,6 +119,14 @@ DRIVERS: tuple[DriverSpec, ...] = (
         "network",
     ),
     DriverSpec(
+        "natnet-head",
+        "head_pose",
+        "OptiTrack head rigid body (NatNet)",
+        "Motive's NatNet stream over UDP: the pose of a rigid body on the participant's head, at a point near the eyes.",
+        "hardware.natnet.head",
+        "network",
+    ),
+    DriverSpec(
         "microstrain-3dm-gx3",
         "imu",
         "MicroStrain 3DM-GX3-25",

@@ -24,6 +24,9 @@ Positions: Motive sends metres in its own frame (y up by default, Motive's strea
 frame to a z-up one (x stays, Motive's y becomes our z, Motive's z becomes our -y); a lab sets
 both from its calibration square. An untracked body (params bit 0 clear) or a missing one gives
 an invalid sample.
+
+``NatNetStream`` is the client itself; ``NatNetMarker`` here and ``hardware.natnet.head``
+(the head pose) are what each makes of a frame.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from typing import Literal
+from typing import Generic, Literal, TypeVar
 
 from pydantic import BaseModel, Field, field_validator
 
@@ -53,7 +56,22 @@ log = logging.getLogger(__name__)
 _Y_UP_TO_Z_UP = (1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0)
 
 
-class Options(BaseModel):
+def check_rotation(v: list[float], name: str) -> list[float]:
+    """``v`` as a row-major 3x3 orthonormal matrix; ValueError saying what is wrong otherwise."""
+    if len(v) != 9 or not all(math.isfinite(x) for x in v):
+        raise ValueError(f"{name} needs 9 finite numbers (a 3x3 matrix, row by row)")
+    rows = [v[0:3], v[3:6], v[6:9]]
+    for i in range(3):
+        for j in range(3):
+            dot = sum(rows[i][k] * rows[j][k] for k in range(3))
+            if abs(dot - (1.0 if i == j else 0.0)) > 1e-3:
+                raise ValueError(f"{name} is not orthonormal (its rows must be unit length and perpendicular)")
+    return v
+
+
+class StreamOptions(BaseModel):
+    """What every NatNet driver shares: where Motive is, its frame, its timing."""
+
     server_address: str = Field("127.0.0.1", description="IP address of the computer running Motive.")
     command_port: int = Field(
         1510, ge=1, le=65535, description="Motive's NatNet command port (Streaming pane)."
@@ -66,13 +84,6 @@ class Options(BaseModel):
     )
     multicast_group: str = Field("239.255.42.99", description="Motive's multicast group (Streaming pane).")
     data_port: int = Field(1511, ge=1, le=65535, description="Motive's data port (multicast only).")
-    rigid_body_id: int | None = Field(
-        1, description="Streaming ID of the rigid body on the arm's end point (leave empty to use a marker)."
-    )
-    labeled_marker_id: int | None = Field(
-        None,
-        description="ID of a labelled marker to use instead of a rigid body (model id << 16 | marker id).",
-    )
     nominal_rate_hz: float = Field(120.0, gt=0, description="Motive's camera frame rate [Hz].")
     rotation: list[float] = Field(
         default_factory=lambda: list(_Y_UP_TO_Z_UP),
@@ -95,17 +106,7 @@ class Options(BaseModel):
     @field_validator("rotation")
     @classmethod
     def _rotation_ok(cls, v: list[float]) -> list[float]:
-        if len(v) != 9 or not all(math.isfinite(x) for x in v):
-            raise ValueError("rotation needs 9 finite numbers (a 3x3 matrix, row by row)")
-        rows = [v[0:3], v[3:6], v[6:9]]
-        for i in range(3):
-            for j in range(3):
-                dot = sum(rows[i][k] * rows[j][k] for k in range(3))
-                if abs(dot - (1.0 if i == j else 0.0)) > 1e-3:
-                    raise ValueError(
-                        "rotation is not orthonormal (its rows must be unit length and perpendicular)"
-                    )
-        return v
+        return check_rotation(v, "rotation")
 
     @field_validator("offset_cm")
     @classmethod
@@ -113,6 +114,16 @@ class Options(BaseModel):
         if len(v) != 3 or not all(math.isfinite(x) for x in v):
             raise ValueError("offset_cm needs 3 finite numbers")
         return v
+
+
+class Options(StreamOptions):
+    rigid_body_id: int | None = Field(
+        1, description="Streaming ID of the rigid body on the arm's end point (leave empty to use a marker)."
+    )
+    labeled_marker_id: int | None = Field(
+        None,
+        description="ID of a labelled marker to use instead of a rigid body (model id << 16 | marker id).",
+    )
 
 
 def to_world_cm(
@@ -128,22 +139,27 @@ def to_world_cm(
     )
 
 
-class NatNetMarker:
-    """MarkerSource over NatNet. Not opened by the constructor; ``open`` raises DeviceError."""
+S = TypeVar("S")
+Opt = TypeVar("Opt", bound=StreamOptions)
 
-    kind = "marker (OptiTrack NatNet)"
 
-    def __init__(self, options: Options, clock: Clock | None = None, name: str = "natnet-optitrack") -> None:
-        if options.rigid_body_id is None and options.labeled_marker_id is None:
-            raise DeviceError(
-                "natnet: choose the calibration marker: a rigid body id or a labelled marker id"
-            )
+class NatNetStream(Generic[Opt, S]):
+    """A NatNet client: the command socket and handshake, the reader thread, frame numbering,
+    the clock fit and the stream's health. A subclass turns each frame into its sample
+    (``_sample``) and says what it tracks (``_target``). Not opened by the constructor; ``open``
+    raises DeviceError."""
+
+    kind = "OptiTrack NatNet"
+    # Said when frames come but the tracked thing is not in them.
+    untracked_hint = "is it in view of the cameras?"
+
+    def __init__(self, options: Opt, clock: Clock | None = None, name: str = "natnet-optitrack") -> None:
         self.name = name
         self.options = options
         self.nominal_rate_hz = options.nominal_rate_hz
         self._clock = clock or MonotonicClock()
         self._lock = threading.Lock()
-        self._buf: deque[MarkerSample] = deque(maxlen=max(64, int(options.nominal_rate_hz * 10)))
+        self._buf: deque[S] = deque(maxlen=max(64, int(options.nominal_rate_hz * 10)))
         self._arrivals: deque[float] = deque(maxlen=max(16, int(options.nominal_rate_hz * 2)))
         self._aligner = ClockAligner(window=2000, min_pairs=20, refit_every=50)
         self._stop = threading.Event()
@@ -200,19 +216,23 @@ class NatNetMarker:
         with self._lock:
             self._buf.clear()
 
-    def poll(self) -> list[MarkerSample]:
+    def poll(self) -> list[S]:
         with self._lock:
             out = list(self._buf)
             self._buf.clear()
         return out
 
+    def _target(self) -> str:
+        raise NotImplementedError
+
+    def _sample(self, frame: nn.FrameOfData, t: float) -> tuple[S, bool]:
+        """The sample of ``frame`` stamped ``t``, and whether what is tracked was in it (an
+        invalid sample is still delivered, and counted as untracked)."""
+        raise NotImplementedError
+
     def status(self) -> DeviceStatus:
         o = self.options
-        target = (
-            f"rigid body {o.rigid_body_id}"
-            if o.rigid_body_id is not None
-            else f"marker {o.labeled_marker_id}"
-        )
+        target = self._target()
         extra: dict[str, float] = {
             "frames": float(self._frames),
             "bad_packets": float(self._bad_packets),
@@ -245,7 +265,7 @@ class NatNetMarker:
         version = ".".join(str(v) for v in server.natnet_version) if server else "?"
         detail = f"{server.app_name if server else 'Motive'} at {where}, NatNet {version}, {target}"
         if self._untracked and self._recent_untracked():
-            detail += " (not tracked: is the marker in view of the cameras?)"
+            detail += f" (not tracked: {self.untracked_hint})"
         return DeviceStatus(self.name, self.kind, DeviceHealth.OK, self._rate(), detail, extra)
 
     # -- sockets -----------------------------------------------------------------------------
@@ -432,30 +452,15 @@ class NatNetMarker:
         arrival = t
         if o.stamp == "exposure" and self._aligner.fit is not None:
             t = min(self._aligner.to_host(device_s) - exposure_before_s, arrival)
-
-        valid = False
-        p: tuple[float, float, float] | None = None
-        if o.rigid_body_id is not None:
-            rb = frame.rigid_body(o.rigid_body_id)
-            if rb is not None and rb.tracking_valid:
-                valid, p = True, rb.position_m
-        else:
-            assert o.labeled_marker_id is not None
-            m = frame.labeled_marker(o.labeled_marker_id)
-            if m is not None and not m.occluded:
-                valid, p = True, m.position_m
-        if valid and p is not None and all(math.isfinite(v) for v in p):
-            xyz = to_world_cm(p, o.rotation, o.offset_cm)
-        else:
-            valid = False
-            self._untracked += 1
-            self._last_untracked_s = arrival
-            xyz = Vec3(math.nan, math.nan, math.nan)
         if t <= self._last_t:
             t = self._last_t + 1e-9
         self._last_t = t
+        sample, valid = self._sample(frame, t)
+        if not valid:
+            self._untracked += 1
+            self._last_untracked_s = arrival
         with self._lock:
-            self._buf.append(MarkerSample(t, xyz, valid))
+            self._buf.append(sample)
             self._arrivals.append(arrival)
 
     def _recent_untracked(self) -> bool:
@@ -471,6 +476,41 @@ class NatNetMarker:
         if now - a[-1] > self.options.silence_timeout_s:
             return 0.0
         return (len(a) - 1) / (a[-1] - a[0]) if a[-1] > a[0] else 0.0
+
+
+class NatNetMarker(NatNetStream[Options, MarkerSample]):
+    """MarkerSource over NatNet: a rigid body's position or a labelled marker's."""
+
+    kind = "marker (OptiTrack NatNet)"
+    untracked_hint = "is the marker in view of the cameras?"
+
+    def __init__(self, options: Options, clock: Clock | None = None, name: str = "natnet-optitrack") -> None:
+        if options.rigid_body_id is None and options.labeled_marker_id is None:
+            raise DeviceError(
+                "natnet: choose the calibration marker: a rigid body id or a labelled marker id"
+            )
+        super().__init__(options, clock, name)
+
+    def _target(self) -> str:
+        o = self.options
+        return f"rigid body {o.rigid_body_id}" if o.rigid_body_id is not None else f"marker {o.labeled_marker_id}"
+
+    def _sample(self, frame: nn.FrameOfData, t: float) -> tuple[MarkerSample, bool]:
+        o = self.options
+        valid = False
+        p: tuple[float, float, float] | None = None
+        if o.rigid_body_id is not None:
+            rb = frame.rigid_body(o.rigid_body_id)
+            if rb is not None and rb.tracking_valid:
+                valid, p = True, rb.position_m
+        else:
+            assert o.labeled_marker_id is not None
+            m = frame.labeled_marker(o.labeled_marker_id)
+            if m is not None and not m.occluded:
+                valid, p = True, m.position_m
+        if valid and p is not None and all(math.isfinite(v) for v in p):
+            return MarkerSample(t, to_world_cm(p, o.rotation, o.offset_cm), True), True
+        return MarkerSample(t, Vec3(math.nan, math.nan, math.nan), False), False
 
 
 def create(options: Options, clock: Clock) -> NatNetMarker:

@@ -15,7 +15,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from backend.devices import ArmDevice, Device, GazeSource, MarkerSource
+from backend.devices import ArmDevice, Device, GazeSource, HeadPoseSource, MarkerSource
 from backend.runtime.registry import Devices
 from backend.types import ArmCommand, DeviceHealth, GripperState, Vec3
 from sim.panda_sim import PandaArm
@@ -59,6 +59,19 @@ def marker_rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
         return
     sim_devices: Devices = request.getfixturevalue("sim_devices")
     yield _sim_rig(sim_devices, sim_devices.marker)
+
+
+@pytest.fixture(params=["sim", "natnet-head"])
+def head_pose_rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    if request.param != "sim":
+        yield from _hardware_rig(request.param)
+        return
+    sim_devices: Devices = request.getfixturevalue("sim_devices")
+    source = sim_devices.head_pose
+    assert source is not None
+    source.open()
+    yield _sim_rig(sim_devices, source)
+    source.close()
 
 
 @pytest.fixture(params=["sim", "panda", "widowx-armlink", "dynamixel-arm"])
@@ -147,6 +160,36 @@ def test_marker_source_implements_the_protocol_and_delivers_finite_positions(mar
     assert len(batch) == pytest.approx(source.nominal_rate_hz * (marker_rig.now() - start), rel=0.1)
     assert all(m.valid and all(math.isfinite(v) for v in m.xyz_cm) for m in batch)
     assert all(b.t_s > a.t_s for a, b in zip(batch, batch[1:], strict=False))
+
+
+# -- head pose sources ------------------------------------------------------------------------------
+def test_head_pose_source_implements_the_protocol_and_delivers_unit_quaternions(head_pose_rig: Rig) -> None:
+    source: HeadPoseSource = head_pose_rig.device
+    assert isinstance(source, HeadPoseSource)
+    _lifecycle(source)
+    source.poll()
+    start = head_pose_rig.now()
+    times: list[float] = []
+    for _ in range(10):
+        head_pose_rig.advance(0.05)
+        batch = source.poll()
+        times += [p.t_s for p in batch]
+        for p in batch:
+            assert p.valid
+            assert all(math.isfinite(v) for v in (*p.position_cm, *p.orientation_wxyz))
+            assert sum(v * v for v in p.orientation_wxyz) == pytest.approx(1.0, abs=1e-6)
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert len(times) == pytest.approx(
+        source.nominal_rate_hz * (head_pose_rig.now() - start), rel=max(head_pose_rig.rate_tolerance, 0.1)
+    )
+    assert times[-1] <= head_pose_rig.now() + 1e-9, "no sample from the future"
+
+
+def test_head_pose_source_poll_without_new_data_is_empty(head_pose_rig: Rig) -> None:
+    source: HeadPoseSource = head_pose_rig.device
+    head_pose_rig.advance(0.1)
+    source.poll()
+    assert list(source.poll()) == []
 
 
 # -- arms -----------------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ class MotiveEmulator:
         self.offset_s = device_offset_s
         self.drift = drift
         self.position_m = (0.1, 0.2, 0.3)
+        self.orientation_xyzw = (0.0, 0.0, 0.0, 1.0)  # the rigid body's, as NatNet sends it
         self.tracked = True
         self.body_id = 1
         self.sending = True
@@ -74,7 +75,7 @@ class MotiveEmulator:
 
     def _frame(self, now: float) -> bytes:
         ticks = int(self.device_s(now) * self.clock_hz)
-        rb = nn.RigidBody(self.body_id, self.position_m, (0.0, 0.0, 0.0, 1.0), 0.0003, self.tracked)
+        rb = nn.RigidBody(self.body_id, self.position_m, self.orientation_xyzw, 0.0003, self.tracked)
         lm = nn.LabeledMarker((1 << 16) | 2, self.position_m, 0.014, 0x00 if self.tracked else 0x01, 0.0)
         frame = nn.FrameOfData(
             self._frame_number, (), (), (rb,), (), (lm,), 0, 0, self.device_s(now),
