@@ -64,6 +64,12 @@ class SimSettings(_Section):
     marker_latency_s: float = Field(
         0.0, ge=0.0, le=1.0, description="Delay of the marker stream behind the eye stream, as networked motion capture adds [s]."
     )
+    head_support: Literal["chin_rest", "free"] = Field(
+        "chin_rest",
+        description="How the simulated participant's head is held: on a chin rest (sub-millimetre drift), or "
+        "'free' (centimetres of drift and voluntary head movements; the eye cameras zoomed out to keep the "
+        "pupils in view). The simulated head pose source reports either.",
+    )
 
 
 class CalibrationSettings(_Section):

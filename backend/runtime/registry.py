@@ -70,7 +70,10 @@ def build_sim_devices(settings: Settings) -> Devices:
 
     s = settings.sim
     arm = ArmSim(load_arm_model(s.arm_model))
-    participant = SimParticipant(ParticipantParams.sample(s.participant_seed), s.participant_seed)
+    params = ParticipantParams.sample(s.participant_seed)
+    if s.head_support == "free":
+        params = params.head_free_setup()
+    participant = SimParticipant(params, s.participant_seed)
     world = SimWorld(arm, participant, marker_rate_hz=s.marker_rate_hz, marker_latency_s=s.marker_latency_s)
     return Devices(
         clock=world.clock,

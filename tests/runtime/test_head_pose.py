@@ -121,3 +121,15 @@ def test_a_console_without_a_head_pose_source_pairs_nothing(tmp_path: Path) -> N
     finally:
         s.close()
         store.close()
+
+
+def test_the_head_support_setting_seats_the_simulated_participant_head_free() -> None:
+    free = build_sim_devices(Settings(sim={"arm_model": "builtin", "head_support": "free"}))
+    rest = build_sim_devices(Settings(sim={"arm_model": "builtin"}))
+    assert free.sim_world is not None and rest.sim_world is not None
+    p_free, p_rest = free.sim_world.participant.params, rest.sim_world.participant.params
+    assert p_free.head_support == "free" and p_rest.head_support == "chin_rest"
+    assert p_free == p_rest.head_free_setup()  # the same participant, only the head support differs
+    assert free.head_pose is not None
+    free.head_pose.open()
+    assert "participant free" in free.head_pose.status().detail
