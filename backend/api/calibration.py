@@ -5,8 +5,15 @@ from typing import Any, Literal
 from fastapi import APIRouter, Response
 
 from backend.api.deps import StoreDep, SystemDep
-from backend.api.schemas import CalibrationPlanOut, CalibrationStartIn, CalibrationSummaryOut, ProgressOut
+from backend.api.schemas import (
+    CalibrationInputsOut,
+    CalibrationPlanOut,
+    CalibrationStartIn,
+    CalibrationSummaryOut,
+    ProgressOut,
+)
 from backend.calibration.report_plots import render_plot
+from backend.runtime.calibration_inputs import WINDOW_S
 from backend.runtime.calibration_run import expected_duration
 
 router = APIRouter(tags=["calibration"])
@@ -17,6 +24,13 @@ def calibration_plan(system: SystemDep) -> CalibrationPlanOut:
     """How long a calibration takes with the current settings: countdown, path, still points, fit."""
     time_scale = system.settings.sim.time_scale if system.sim is not None else 1.0
     return CalibrationPlanOut.of(expected_duration(system.volume, system.settings.calibration, time_scale))
+
+
+@router.get("/calibration/inputs", response_model=CalibrationInputsOut)
+def calibration_inputs(system: SystemDep) -> CalibrationInputsOut:
+    """What a calibration started now would have (glints per eye, the head pose source and its
+    rate) and a warning when the head moves more than those inputs tolerate."""
+    return CalibrationInputsOut.of(system.calibration_inputs(), WINDOW_S)
 
 
 @router.post("/calibration/session", response_model=ProgressOut)

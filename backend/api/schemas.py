@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import math
 from typing import Literal
 
 from pydantic import BaseModel, Field, field_validator
@@ -10,6 +11,7 @@ from pydantic_core import PydanticCustomError
 
 from backend.control.drift_correction import DriftState
 from backend.control.gaze_cursor import ControlEvent, IssuedCommand
+from backend.runtime.calibration_inputs import CalibrationInputs
 from backend.runtime.calibration_run import CalibrationProgress, ExpectedDuration
 from backend.runtime.system import ControlState
 from backend.study.store import MAX_CODE_LEN, CalibrationRecord, Participant, code_length_problem
@@ -116,6 +118,47 @@ class CalibrationPlanOut(BaseModel):
     @classmethod
     def of(cls, d: ExpectedDuration) -> CalibrationPlanOut:
         return cls(**{f: getattr(d, f) for f in cls.model_fields})
+
+
+def _finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+class CalibrationInputsOut(BaseModel):
+    """What a calibration started now would have, and whether the head is still enough for it."""
+
+    frames: int = Field(description="gaze frames in the last seconds")
+    glint_share_left: float | None = Field(description="share of the left eye's recent frames with a glint (null: eye not seen)")
+    glint_share_right: float | None = Field(description="the same for the right eye")
+    head_pose_source: str | None = Field(description="the head pose source's name; null without one")
+    head_pose_rate_hz: float = Field(description="its measured rate [Hz]")
+    head_translation_mm: float | None = Field(description="the head's movement over the window [mm]; null when not measured")
+    head_rotation_deg: float | None = Field(description="the head's rotation over the window [deg]; null when not measured")
+    window_s: float
+    mode: str = Field(description="the inputs the head's motion is judged against: pupil, pupil+cr or head_pose")
+    mode_label: str
+    tolerance_mm: float
+    tolerance_deg: float
+    warning: str = Field(description="what to do before starting; empty when nothing is wrong")
+
+    @classmethod
+    def of(cls, c: CalibrationInputs, window_s: float) -> CalibrationInputsOut:
+        m = c.motion
+        return cls(
+            frames=c.frames,
+            glint_share_left=_finite_or_none(c.glint_share_left),
+            glint_share_right=_finite_or_none(c.glint_share_right),
+            head_pose_source=c.head_pose_source,
+            head_pose_rate_hz=c.head_pose_rate_hz,
+            head_translation_mm=m.translation_mm if m is not None else None,
+            head_rotation_deg=m.rotation_deg if m is not None else None,
+            window_s=m.window_s if m is not None else window_s,
+            mode=c.mode,
+            mode_label=c.mode_label,
+            tolerance_mm=c.tolerance_mm,
+            tolerance_deg=c.tolerance_deg,
+            warning=c.warning,
+        )
 
 
 class ProgressOut(BaseModel):

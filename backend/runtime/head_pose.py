@@ -24,8 +24,8 @@ from backend.types import HeadPoseSample
 MAX_PAIR_AGE_S = 0.1
 # How much history is kept [s]: the longest window a caller measures over, with a margin.
 HORIZON_S = 5.0
-# Most samples the motion measure compares pairwise (it decimates beyond that).
-_MOTION_SAMPLES = 120
+# The motion measure averages the poses of a window in this many blocks before comparing them.
+MOTION_BLOCKS = 15
 
 
 @dataclass(frozen=True)
@@ -113,19 +113,31 @@ class HeadPoseBuffer:
         return (len(poses) - 1) / span if span > 0 else 0.0
 
     def motion(self, now_s: float, window_s: float = 3.0) -> HeadMotion | None:
-        """How far the head moved over the last ``window_s``; None with fewer than 2 valid poses."""
+        """How far the head moved over the last ``window_s``; None with fewer than 2 valid poses.
+
+        The poses are averaged in blocks of ``window_s / MOTION_BLOCKS`` first, so that the
+        source's own noise (tenths of a mm per pose) does not read as motion; the ranges are the
+        largest distance and rotation between any two blocks."""
         poses = [p for p in self.window(now_s, window_s) if _finite(p)]
         if len(poses) < 2:
             return None
-        step = max(1, math.ceil(len(poses) / _MOTION_SAMPLES))
-        chosen = poses[::step]
-        if chosen[-1] is not poses[-1]:
-            chosen.append(poses[-1])
-        xyz = np.array([p.position_cm for p in chosen], dtype=float)
-        q = np.array([p.orientation_wxyz for p in chosen], dtype=float)
+        t = np.array([p.t_s for p in poses])
+        xyz = np.array([p.position_cm for p in poses], dtype=float)
+        q = np.array([p.orientation_wxyz for p in poses], dtype=float)
         q /= np.linalg.norm(q, axis=1, keepdims=True)
-        d = np.linalg.norm(xyz[:, None, :] - xyz[None, :, :], axis=2)
-        dots = np.clip(np.abs(q @ q.T), 0.0, 1.0)
+        q[(q @ q[-1]) < 0] *= -1.0  # one hemisphere: q and -q are the same rotation
+        block = np.minimum(((t - (now_s - window_s)) / window_s * MOTION_BLOCKS).astype(int), MOTION_BLOCKS - 1)
+        means_xyz, means_q = [], []
+        for b in np.unique(block):
+            sel = block == b
+            means_xyz.append(xyz[sel].mean(axis=0))
+            m = q[sel].mean(axis=0)
+            means_q.append(m / np.linalg.norm(m))
+        if len(means_xyz) < 2:  # every pose in one block: compare them directly
+            means_xyz, means_q = list(xyz), list(q)
+        bx, bq = np.array(means_xyz), np.array(means_q)
+        d = np.linalg.norm(bx[:, None, :] - bx[None, :, :], axis=2)
+        dots = np.clip(np.abs(bq @ bq.T), 0.0, 1.0)
         return HeadMotion(
             window_s=window_s,
             samples=len(poses),

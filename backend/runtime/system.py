@@ -36,6 +36,7 @@ from backend.control.safety import SafetySupervisor
 from backend.devices import ArmDevice, Device, GazeSource, HeadPoseSource, MarkerSource
 from backend.errors import ConflictError, NotFoundError
 from backend.runtime.bus import Topic
+from backend.runtime.calibration_inputs import CalibrationInputs, GlintMeter, assess
 from backend.runtime.calibration_run import CalibrationProgress, CalibrationRun
 from backend.runtime.device_slots import HeadPoseSlot
 from backend.runtime.head_pose import HeadPoseBuffer
@@ -102,6 +103,7 @@ class VergenceSystem:
         # The head pose source as built (a slot on hardware, whether or not a driver is attached).
         self._head_pose_source: HeadPoseSource | None = self.devices.head_pose
         self.head_poses = HeadPoseBuffer()
+        self.glints = GlintMeter()
         self.sim = self.devices.sim_world
         self.device_manager = self.devices.manager
         if self.device_manager is not None:
@@ -248,14 +250,16 @@ class VergenceSystem:
     def tick_gaze(self) -> None:
         head = self.head_pose
         if head is None:
-            self.gaze_topic.publish(self.gaze.poll())
-            return
-        # The head poses first, so that a gaze frame finds the pose of its own instant.
-        poses = head.poll()
-        self.head_poses.add(poses)
-        self.head_pose_topic.publish(poses)
-        pair = self.head_poses.pair
-        self.gaze_topic.publish([replace(s, head_pose=pair(s.t_s)) for s in self.gaze.poll()])
+            samples = self.gaze.poll()
+        else:
+            # The head poses first, so that a gaze frame finds the pose of its own instant.
+            poses = head.poll()
+            self.head_poses.add(poses)
+            self.head_pose_topic.publish(poses)
+            pair = self.head_poses.pair
+            samples = [replace(s, head_pose=pair(s.t_s)) for s in self.gaze.poll()]
+        self.glints.add(samples)
+        self.gaze_topic.publish(samples)
 
     def tick_marker(self) -> None:
         self.marker_topic.publish(self.marker.poll())
@@ -382,6 +386,18 @@ class VergenceSystem:
             raise ConflictError("no calibration is running")
         run.cancel()
         return run.progress(self.clock.now())
+
+    def calibration_inputs(self) -> CalibrationInputs:
+        """What a calibration started now would have: glints per eye, the head pose source, and
+        a warning when the head moves more than those inputs tolerate (the wizard, before Start)."""
+        head = self.head_pose
+        return assess(
+            now_s=self.clock.now(),
+            inputs_setting=self.settings.calibration.inputs,
+            glints=self.glints,
+            head_poses=self.head_poses,
+            head_pose_name=head.name if head is not None else None,
+        )
 
     @property
     def calibration_run(self) -> CalibrationRun | None:

@@ -110,6 +110,7 @@ async function loadParticipants() {
 
 function renderProgress(p) {
   const active = ACTIVE.has(p.state);
+  lastActive = active;
   startBtn.disabled = active;
   select.disabled = active;
   document.querySelectorAll('input[name="method"]').forEach((r) => (r.disabled = active));
@@ -545,8 +546,45 @@ async function loadPlan() {
   box.hidden = false;
 }
 
+// What the calibration has to work with before Start: glints per eye, the head pose source, and
+// a warning when the head moves more than those inputs tolerate (GET /calibration/inputs).
+export function inputsLines(i) {
+  const share = (x) => (x === null || x === undefined ? "eye not seen" : `${Math.round(100 * x)} % of frames`);
+  const lines = [
+    `Glints: left eye ${share(i.glint_share_left)}, right eye ${share(i.glint_share_right)}.`,
+    i.head_pose_source ? `Head pose: ${i.head_pose_source}, ${fmt(i.head_pose_rate_hz, 0)} Hz.` : "No head pose source: the head's movement is not measured.",
+  ];
+  if (i.head_translation_mm !== null && i.head_translation_mm !== undefined)
+    lines.push(`The head moved ${fmt(i.head_translation_mm, 1)} mm and ${fmt(i.head_rotation_deg, 1)}° in the last ${fmt(i.window_s, 0)} s (${i.mode_label} tolerate ${i.tolerance_mm} mm).`);
+  return lines;
+}
+
+let lastActive = false;
+
+async function loadInputs() {
+  const box = $("#inputs");
+  if (lastActive) {
+    box.hidden = true;
+    return;
+  }
+  let i;
+  try {
+    i = await api("/calibration/inputs");
+  } catch {
+    box.hidden = true; // the page works without it
+    return;
+  }
+  box.replaceChildren(
+    el("p", { id: "inputs-summary" }, `Inputs: ${i.mode_label}. `, ...inputsLines(i).map((t) => `${t} `)),
+    ...(i.warning ? [el("p", { class: "notice notice-warn", id: "inputs-warning", role: "alert" }, i.warning)] : []),
+  );
+  box.hidden = false;
+}
+
 await loadParticipants();
 loadPlan();
+loadInputs();
+poll(loadInputs, 1000);
 poll(async () => {
   if (acting) return;
   const seq = actionSeq;
