@@ -24,11 +24,14 @@ from backend.view3d.snapshot import (
     SceneObject,
     SceneSnapshot,
     WorkspaceView,
+    believed_head,
 )
 
 log = logging.getLogger(__name__)
 
 VIEW_HZ = 20.0
+# A head pose older than this is not drawn: the head may be elsewhere by now [s].
+HEAD_MAX_AGE_S = 0.5
 
 
 class LiveView:
@@ -90,6 +93,12 @@ class LiveView:
         validation_points: tuple[Vec3, ...] = ()
         if calibrating and run is not None and run.validation is not None:
             validation_points = tuple(w.target_xyz_cm for w in run.validation.windows)
+        head = None
+        if system.head_pose is not None:
+            pose = system.head_poses.latest_valid()
+            # A pose older than the pairing allows is not where the head is now: hidden.
+            if pose is not None and system.clock.now() - pose.t_s <= HEAD_MAX_AGE_S:
+                head = believed_head(pose.position_cm, pose.orientation_wxyz)
         gaze = cursor.gaze if cursor is not None else None
         last = cursor.last_command if cursor is not None else None
         refusal = cursor.last_refusal if cursor is not None else None
@@ -105,6 +114,7 @@ class LiveView:
             gaze=GazeCursor(gaze.xyz_cm, gaze.sd_cm) if gaze is not None else None,
             max_gaze_sd_cm=system.settings.control.max_gaze_sd_cm,
             eyes_cm=eyes,
+            head=head,
             command_target_cm=last.xyz_cm if last is not None and last.kind == "move" else None,
             refusal_reason=refusal.detail
             if refusal is not None and (last is None or refusal.t_s > last.t_s)

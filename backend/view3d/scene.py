@@ -32,12 +32,14 @@ import viser
 from backend.types import GripperState, Vec3, WorkVolume
 from backend.view3d.snapshot import (
     ArmGeom,
+    BelievedHead,
     GazeCursor,
     PlaneItem,
     Rgba,
     SceneObject,
     SceneSnapshot,
     WorkspaceView,
+    rotate,
 )
 
 __all__ = [
@@ -318,6 +320,23 @@ class Scene3D:
             self.head = sc.add_icosphere(
                 "/participant/head", radius=8.0 * CM, color=(215, 190, 165), opacity=0.3, visible=False
             )
+            # The head as the head pose source reports it (issue 14): where the system believes
+            # the head and eyes are, with each eye's ray to the gaze cursor.
+            self.pose_head = sc.add_icosphere(
+                "/head_pose/head", radius=9.0 * CM, color=(120, 170, 230), opacity=0.25, visible=False
+            )
+            self.pose_eyes = [
+                sc.add_icosphere(f"/head_pose/eye_{side}", radius=1.0 * CM, color=(40, 90, 200), visible=False)
+                for side in ("left", "right")
+            ]
+            self.pose_rays = sc.add_line_segments(
+                "/head_pose/gaze_rays",
+                points=np.zeros((2, 2, 3), dtype=np.float32),
+                colors=(40, 90, 200),
+                thickness=1.5,
+                thickness_units="screen",
+                visible=False,
+            )
             self.path = sc.add_line_segments(
                 "/calibration/path",
                 points=np.zeros((1, 2, 3), dtype=np.float32),
@@ -386,6 +405,7 @@ class Scene3D:
             self._update_arm(snap)
             self._update_objects(snap)
             self._update_gaze(snap)
+            self._update_head_pose(snap)
             self._update_calibration(snap)
             self._update_workspace(snap.workspace)
             self.table.visible = self.grid.visible = snap.show_table
@@ -561,6 +581,25 @@ class Scene3D:
         if eyes is not None:
             self.eye_lines.points = np.array([[_m(eyes[0]), p], [_m(eyes[1]), p]], dtype=np.float32)
 
+    def _update_head_pose(self, snap: SceneSnapshot) -> None:
+        head = snap.head
+        for h in (self.pose_head, *self.pose_eyes):
+            h.visible = head is not None
+        gaze = snap.gaze
+        rays = head is not None and gaze is not None and all(math.isfinite(v) for v in gaze.xyz_cm)
+        self.pose_rays.visible = rays
+        if head is None:
+            return
+        # The head's centre about 8 cm behind the eyes (the head frame's -y faces forward, as the
+        # participant faces -y), a little flattened sideways.
+        self.pose_head.position = _m(head_centre_cm(head))
+        self.pose_head.wxyz = head.orientation_wxyz
+        self.pose_head.scale = (0.85, 1.0, 1.05)
+        self.pose_eyes[0].position = _m(head.left_eye_cm)
+        self.pose_eyes[1].position = _m(head.right_eye_cm)
+        if rays and gaze is not None:
+            self.pose_rays.points = np.array(gaze_rays_m(head, gaze.xyz_cm), dtype=np.float32)
+
     def _update_calibration(self, snap: SceneSnapshot) -> None:
         path = snap.calibration_path_cm
         if path is None or len(path) < 2:
@@ -711,6 +750,20 @@ class Scene3D:
     @property
     def validation_handles(self) -> list[Any]:
         return list(self._validation)
+
+
+def head_centre_cm(head: BelievedHead, behind_cm: float = 8.0) -> Vec3:
+    """Where the drawn head's centre is: ``behind_cm`` behind the eyes along the head frame's +y
+    (the participant faces the head frame's -y)."""
+    d = rotate(head.orientation_wxyz, (0.0, behind_cm, 0.0))
+    p = head.position_cm
+    return Vec3(p.x + d.x, p.y + d.y, p.z + d.z)
+
+
+def gaze_rays_m(head: BelievedHead, gaze_cm: Iterable[float]) -> list[list[tuple[float, float, float]]]:
+    """Each believed eye's ray to the gaze cursor, as line segments in metres."""
+    g = _m(gaze_cm)
+    return [[_m(head.left_eye_cm), g], [_m(head.right_eye_cm), g]]
 
 
 def _short(reason: str, limit: int = 48) -> str:

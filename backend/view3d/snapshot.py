@@ -132,6 +132,58 @@ class WorkspaceView:
     state: str = ""
 
 
+# Half the interpupillary distance the view places the believed eyes at [cm] (a typical adult's
+# 6.3 cm), along the head frame's x; the left eye on +x (``backend.types``).
+HALF_IPD_CM = 3.15
+
+
+@dataclass(frozen=True, slots=True)
+class BelievedHead:
+    """The head as the system believes it is, from the head pose source: the reported point near
+    the eyes, the head frame (wxyz, head -> world) and the two eyes [cm, world]."""
+
+    position_cm: Vec3
+    orientation_wxyz: Quat
+    left_eye_cm: Vec3
+    right_eye_cm: Vec3
+
+
+def rotate(q: Quat, v: tuple[float, float, float]) -> Vec3:
+    """``v`` turned by the unit quaternion ``q`` (wxyz)."""
+    w, x, y, z = q
+    return Vec3(
+        (1 - 2 * (y * y + z * z)) * v[0] + 2 * (x * y - z * w) * v[1] + 2 * (x * z + y * w) * v[2],
+        2 * (x * y + z * w) * v[0] + (1 - 2 * (x * x + z * z)) * v[1] + 2 * (y * z - x * w) * v[2],
+        2 * (x * z - y * w) * v[0] + 2 * (y * z + x * w) * v[1] + (1 - 2 * (x * x + y * y)) * v[2],
+    )
+
+
+def believed_head(
+    position_cm: Sequence[float], orientation_wxyz: Sequence[float], half_ipd_cm: float = HALF_IPD_CM
+) -> BelievedHead | None:
+    """The head and eyes drawn for a head pose; None for a lost (non-finite) pose."""
+    values = (*position_cm, *orientation_wxyz)
+    if len(values) != 7 or not all(np.isfinite(values)):
+        return None
+    n = float(np.linalg.norm(orientation_wxyz))
+    if n < 1e-9:
+        return None
+    q: Quat = (
+        float(orientation_wxyz[0]) / n,
+        float(orientation_wxyz[1]) / n,
+        float(orientation_wxyz[2]) / n,
+        float(orientation_wxyz[3]) / n,
+    )
+    p = Vec3(float(position_cm[0]), float(position_cm[1]), float(position_cm[2]))
+    dx = rotate(q, (half_ipd_cm, 0.0, 0.0))
+    return BelievedHead(
+        position_cm=p,
+        orientation_wxyz=q,
+        left_eye_cm=Vec3(p.x + dx.x, p.y + dx.y, p.z + dx.z),
+        right_eye_cm=Vec3(p.x - dx.x, p.y - dx.y, p.z - dx.z),
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class SceneSnapshot:
     """Everything the 3-D view shows at one instant. Lengths in centimetres, world frame.
@@ -155,6 +207,8 @@ class SceneSnapshot:
     gaze: GazeCursor | None = None
     max_gaze_sd_cm: float = 3.0
     eyes_cm: tuple[Vec3, Vec3] | None = None
+    # The head as the head pose source reports it (None without one, or while it is lost).
+    head: BelievedHead | None = None
     command_target_cm: Vec3 | None = None
     refusal_reason: str | None = None
     calibration_path_cm: npt.NDArray[np.float64] | None = field(default=None, compare=False)
