@@ -30,13 +30,14 @@ from backend.devices import Device
 
 log = logging.getLogger(__name__)
 
-Role = Literal["arm", "gaze", "plane_gaze", "marker", "imu", "eye_camera", "eye"]
-ROLES: tuple[Role, ...] = ("arm", "gaze", "plane_gaze", "marker", "imu", "eye_camera", "eye")
+Role = Literal["arm", "gaze", "plane_gaze", "marker", "head_pose", "imu", "eye_camera", "eye"]
+ROLES: tuple[Role, ...] = ("arm", "gaze", "plane_gaze", "marker", "head_pose", "imu", "eye_camera", "eye")
 ROLE_LABEL: dict[Role, str] = {
     "arm": "Robot arm",
     "gaze": "Binocular gaze (pupils)",
     "plane_gaze": "Gaze on the workspace plane",
     "marker": "Calibration marker",
+    "head_pose": "Head pose (motion capture on the head)",
     "imu": "IMU (bionic eye base)",
     "eye_camera": "Bionic eye camera",
     "eye": "Bionic eye mechanism",
@@ -115,6 +116,14 @@ DRIVERS: tuple[DriverSpec, ...] = (
         "OptiTrack (NatNet)",
         "Motive's NatNet stream over UDP: the calibration marker's rigid body or labelled marker.",
         "hardware.natnet.client",
+        "network",
+    ),
+    DriverSpec(
+        "natnet-head",
+        "head_pose",
+        "OptiTrack head rigid body (NatNet)",
+        "Motive's NatNet stream over UDP: the pose of a rigid body on the participant's head, at a point near the eyes.",
+        "hardware.natnet.head",
         "network",
     ),
     DriverSpec(
