@@ -42,6 +42,7 @@ from backend.calibration.csvio import (
 )
 from backend.calibration.head import HeadCorrection
 from backend.calibration.model import (
+    HEAD_SPAN_TO_LEARN_CM,
     INPUT_KINDS,
     METHODS,
     MIN_VALID_ROWS,
@@ -50,6 +51,7 @@ from backend.calibration.model import (
     GlintCorrected,
     HeadCorrected,
     fit_calibration,
+    head_span_cm,
     load_model,
     with_correction,
     with_inputs,
@@ -137,6 +139,13 @@ def run_fit(
     used = "pupil" if correction is None else "pupil+head" if isinstance(correction, HeadCorrection) else "pupil+cr"
     if used == "pupil+head" and table.left_cr_px is not None and not quiet:
         _out("glint columns not used: with the head pose, the head model takes the head's movement out")
+    if used != "pupil+head" and table.head_xyz_cm is not None and inputs == "auto" and not quiet:
+        posed = np.all(np.isfinite(table.head_xyz_cm), axis=1)
+        span = head_span_cm(table.head_xyz_cm[posed]) if posed.any() else 0.0
+        _out(
+            f"head pose columns not used: the head moved only {span:.2f} cm during the calibration, too little "
+            f"to learn the head geometry from ({HEAD_SPAN_TO_LEARN_CM:.1f} cm needed; --inputs pupil+head uses it anyway)"
+        )
     t0 = time.perf_counter()
     last = [-1.0]
 

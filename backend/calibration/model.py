@@ -795,7 +795,8 @@ InputCorrection = GlintHeadCorrection | HeadCorrection
 HEAD_SPAN_TO_LEARN_CM = 0.5
 
 
-def _head_span_cm(head_xyz_cm: FloatArray) -> float:
+def head_span_cm(head_xyz_cm: FloatArray) -> float:
+    """How far the head's position ranged [cm]: 5th to 95th percentile on its widest axis."""
     lo, hi = np.percentile(head_xyz_cm, [5.0, 95.0], axis=0)
     return float(np.max(hi - lo))
 
@@ -865,7 +866,7 @@ def with_inputs(
         else:
             hx, hq = np.asarray(data.head_xyz_cm, dtype=np.float64), np.asarray(data.head_q_wxyz, dtype=np.float64)
             tracked = pupils & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
-            span_cm = _head_span_cm(hx[tracked]) if tracked.any() else 0.0
+            span_cm = head_span_cm(hx[tracked]) if tracked.any() else 0.0
             learnable = span_cm >= HEAD_SPAN_TO_LEARN_CM
             if inputs == "auto" and tracked.sum() >= enough and not learnable:
                 log.info(
@@ -1341,6 +1342,8 @@ __all__ = [
     "fit_points",
     "load_model",
     "select_points",
+    "HEAD_SPAN_TO_LEARN_CM",
+    "head_span_cm",
     "with_correction",
     "with_inputs",
     "HeadCorrected",

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from backend.calibration.baseline import PolynomialCalibration
-from backend.calibration.model import GlintCorrected, GPCalibration, load_model
+from backend.calibration.model import GlintCorrected, GPCalibration, HeadCorrected, load_model
 from backend.config import Settings
 from backend.control.approach import ApproachArm
 from backend.control.drift_correction import DriftEstimator, DriftParams
@@ -460,7 +460,7 @@ class VergenceSystem:
         return self.control_state()
 
     def _drift_estimator(
-        self, model: GPCalibration | PolynomialCalibration | GlintCorrected
+        self, model: GPCalibration | PolynomialCalibration | GlintCorrected | HeadCorrected
     ) -> tuple[DriftEstimator | None, str]:
         """The live drift correction for ``model``, or None and why it is off."""
         c = self.settings.control
@@ -468,6 +468,8 @@ class VergenceSystem:
             return None, "off (setting control.drift_correction)"
         if isinstance(model, GlintCorrected):
             return None, "not needed: the calibration uses glints, which measure the head's drift"
+        if isinstance(model, HeadCorrected):
+            return None, "not needed: the calibration uses the head pose, which measures the head's movement"
         params = DriftParams(
             max_shift_px=c.drift_max_shift_px,
             max_dispersion_px=c.fixation_dispersion_px,

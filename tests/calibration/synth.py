@@ -186,14 +186,15 @@ def write_train_csv(path: Path, rows, n: int | None = None, head=None) -> None: 
             )
 
 
-def write_input_csv(path: Path, t, left, right, left_cr=None, right_cr=None) -> None:  # type: ignore[no-untyped-def]
-    """Pupil rows (and glints, where given) as an INPUT.csv of ``vergence calibration predict``."""
-    from backend.calibration.csvio import GLINT_COLUMNS, INPUT_COLUMNS
+def write_input_csv(path: Path, t, left, right, left_cr=None, right_cr=None, head=None) -> None:  # type: ignore[no-untyped-def]
+    """Pupil rows (and glints, and the head pose (n, 7), where given) as an INPUT.csv of
+    ``vergence calibration predict``."""
+    from backend.calibration.csvio import GLINT_COLUMNS, HEAD_POSE_COLUMNS, INPUT_COLUMNS
 
     glints = left_cr is not None
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow([*INPUT_COLUMNS, *(GLINT_COLUMNS if glints else ())])
+        w.writerow([*INPUT_COLUMNS, *(GLINT_COLUMNS if glints else ()), *(HEAD_POSE_COLUMNS if head is not None else ())])
         for i in range(len(t)):
             w.writerow(
                 [
@@ -201,5 +202,6 @@ def write_input_csv(path: Path, t, left, right, left_cr=None, right_cr=None) -> 
                     *map(_cell, left[i]),
                     *map(_cell, right[i]),
                     *(map(_cell, [*left_cr[i], *right_cr[i]]) if glints else ()),
+                    *(map(_cell, head[i]) if head is not None else ()),
                 ]
             )

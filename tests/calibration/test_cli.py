@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from backend.calibration import cli
 from backend.calibration.csvio import GLINT_COLUMNS, HEAD_POSE_COLUMNS, OUTPUT_COLUMNS, TRAIN_COLUMNS
-from backend.calibration.model import CalibrationData, GlintCorrected, load_model
+from backend.calibration.model import CalibrationData, GlintCorrected, HeadCorrected, load_model
 from backend.calibration.trajectory import calibration_trajectory, validation_plan, validation_points
 from backend.errors import CalibrationError, InputDataError
 from backend.types import DEFAULT_WORK_VOLUME, PupilObs, Vec3
@@ -253,7 +253,8 @@ def _fixation_error_cm(out: Path, t: np.ndarray, windows) -> float:  # type: ign
     errors = []
     for w in windows:
         inside = (t >= w.start_s) & (t <= w.end_s) & np.all(np.isfinite(xyz), axis=1)
-        assert inside.sum() > 100
+        # Most of a window's frames predicted (1.5 s scored: 180 frames at 120 Hz, 90 at 60 Hz).
+        assert inside.sum() > 0.6 * (w.end_s - w.start_s) * (len(t) - 1) / (t[-1] - t[0])
         errors.append(np.linalg.norm(np.median(xyz[inside], axis=0) - np.array(tuple(w.target_xyz_cm))))
     return float(np.mean(errors))
 
@@ -320,21 +321,86 @@ def test_fit_says_which_inputs_it_used(glint_session, tmp_path, capsys) -> None:
     assert "inputs: pupils alone (--inputs pupil" in out
 
 
-def test_head_pose_columns_are_read_and_the_fit_warns_that_it_calibrates_without_them(
-    glint_session, tmp_path, capsys
-) -> None:  # type: ignore[no-untyped-def]
+def test_the_head_pose_of_a_head_held_still_is_not_used_by_auto(glint_session, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """A chin-rest head (no drift here) teaches the head geometry nothing: auto says so and
+    falls back to the glints."""
     d, _, _ = glint_session
     model = tmp_path / "head.model"
     status, out, err = _cli(capsys, "fit", str(d / "train_head.csv"), "--method", "poly", "--out", str(model))
     assert status == 0, err
-    assert "warning:" in err and "head pose columns" in err and "calibrates without head pose" in err
-    loaded = load_model(model.read_bytes())
-    assert isinstance(loaded, GlintCorrected)
-    assert loaded.info["head_pose_columns"] == "ignored"
-    # Without head pose columns nothing is said and nothing recorded.
+    assert "head pose columns not used: the head moved only 0.00 cm" in out
+    assert isinstance(load_model(model.read_bytes()), GlintCorrected)
+    # Without head pose columns nothing is said about them.
     status, out, err = _cli(capsys, "fit", str(d / "train.csv"), "--method", "poly", "--out", str(model))
-    assert status == 0 and "head pose" not in err
-    assert "head_pose_columns" not in load_model(model.read_bytes()).info
+    assert status == 0 and "head pose" not in out + err
+
+
+@pytest.fixture(scope="module")
+def head_free_session(tmp_path_factory):  # type: ignore[no-untyped-def]
+    """A participant without a chin rest, with motion capture on the head: TRAIN from a 60-s
+    path with the head moving by cm; then the head moves by about 0.8 cm and 3 deg, and INPUT
+    holds 6 validation fixations with the head pose."""
+    sp = SimParticipant(ParticipantParams.sample(5).head_free_setup(), 5)
+    rate = sp.camera_rate_hz
+    rng = np.random.default_rng(8)
+    traj = calibration_trajectory(DEFAULT_WORK_VOLUME, rng, target_duration_s=60.0)
+    t = np.arange(int((1.0 + traj.duration_s) * rate)) / rate
+    target = traj.positions_at(t - 1.0)
+
+    def pose(tt: float) -> list[float]:
+        h = sp.measure_head_pose(tt)
+        return [*h.position_cm, *h.orientation_wxyz]
+
+    cal, head = [], []
+    for tt, p in zip(t, target, strict=True):
+        cal.append(sp.step(float(tt), Vec3(*p)))
+        head.append(pose(float(tt)))
+    rows = CalibrationData(t, np.array([_xy(s.left) for s in cal]), np.array([_xy(s.right) for s in cal]), target)
+    d = tmp_path_factory.mktemp("head")
+    write_train_csv(d / "train.csv", rows, head=np.array(head))
+    sp.set_head_offset(Vec3(0.5, -0.4, 0.5), Vec3(2.0, -1.5, 1.5))
+    points = validation_points(DEFAULT_WORK_VOLUME, 6, rng, trajectory=traj)
+    t0 = float(t[-1]) + 1.0 / rate
+    plan = validation_plan(points, tuple(target[-1]), t0_s=t0)
+    tv = t0 + np.arange(int(plan.trajectory.duration_s * rate)) / rate
+    val, vhead = [], []
+    for tt, p in zip(tv, plan.trajectory.positions_at(tv - t0), strict=True):
+        val.append(sp.step(float(tt), Vec3(*p)))
+        vhead.append(pose(float(tt)))
+    lv, rv = np.array([_xy(s.left) for s in val]), np.array([_xy(s.right) for s in val])
+    write_input_csv(d / "input.csv", tv, lv, rv, head=np.array(vhead))
+    write_input_csv(d / "input_pupils.csv", tv, lv, rv)
+    return d, tv, plan.windows
+
+
+def test_pupils_with_the_head_pose_follow_a_head_that_moved_after_calibration(head_free_session, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    d, tv, windows = head_free_session
+    head_model, plain_model = tmp_path / "head.model", tmp_path / "plain.model"
+    status, out, err = _cli(capsys, "fit", str(d / "train.csv"), "--method", "poly", "--out", str(head_model))
+    assert status == 0, err
+    assert "inputs: pupils and the head pose" in out
+    loaded = load_model(head_model.read_bytes())
+    assert isinstance(loaded, HeadCorrected)
+    status, _, err = _cli(
+        capsys, "fit", str(d / "train.csv"), "--method", "poly", "--inputs", "pupil", "--out", str(plain_model)
+    )
+    assert status == 0, err
+    out_head, out_plain = tmp_path / "head.csv", tmp_path / "plain.csv"
+    assert _cli(capsys, "predict", str(head_model), str(d / "input.csv"), "--out", str(out_head))[0] == 0
+    assert _cli(capsys, "predict", str(plain_model), str(d / "input.csv"), "--out", str(out_plain))[0] == 0
+    with_head, pupils_only = _fixation_error_cm(out_head, tv, windows), _fixation_error_cm(out_plain, tv, windows)
+    # A head that moved by a centimetre is tens of cm of gaze to pupils alone.
+    assert pupils_only > 10.0 and with_head < 0.3 * pupils_only, (with_head, pupils_only)
+
+
+def test_a_head_pose_model_refuses_input_without_the_head_pose(head_free_session, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    d, _, _ = head_free_session
+    model, out_csv = tmp_path / "head.model", tmp_path / "out.csv"
+    assert _cli(capsys, "fit", str(d / "train.csv"), "--method", "poly", "--inputs", "pupil+head", "--out", str(model))[0] == 0
+    status, _, err = _cli(capsys, "predict", str(model), str(d / "input_pupils.csv"), "--out", str(out_csv))
+    assert status == 2
+    assert "fitted with the head pose" in err and "head_qw" in err
+    assert not out_csv.exists()
 
 
 def _rewrite(src: Path, dst: Path, edit) -> Path:  # type: ignore[no-untyped-def]
