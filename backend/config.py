@@ -88,10 +88,12 @@ class CalibrationSettings(_Section):
         "gp", description="Calibration model: Gaussian Process ('gp', paper 000) or the quadratic polynomial baseline."
     )
     seed: int = Field(0, description="Seed of the trajectory and the model fit.")
-    inputs: Literal["auto", "pupil", "pupil+cr"] = Field(
+    inputs: Literal["auto", "pupil", "pupil+cr", "pupil+head"] = Field(
         "auto",
-        description="What the calibration maps: the pupils alone, or with each eye's glint (corneal reflection), "
-        "which measures head drift; 'auto' uses glints when at least half the frames have them.",
+        description="What the calibration maps: the pupils alone, with each eye's glint (corneal reflection), "
+        "which measures head drift, or with the head pose from a head pose source, which follows a head that "
+        "moves by centimetres; 'auto' uses the head pose when the head moved at least 0.5 cm during the "
+        "calibration, else glints when at least half the frames have them.",
     )
 
 

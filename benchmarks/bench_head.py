@@ -40,7 +40,7 @@ from backend.calibration.trajectory import (
     validation_plan,
     validation_points,
 )
-from backend.types import DEFAULT_WORK_VOLUME, HeadPoseSample, PupilObs, Vec3
+from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, HeadPoseSample, PupilObs, Vec3
 from sim.participant import ParticipantParams, SimParticipant
 
 TARGET_CM = 1.0  # issue 14: pupils and head pose, head-free, <= 1.0 cm
@@ -117,7 +117,7 @@ def simulate_head_free(seed: int, *, marker_lag_s: float = 0.3, lead_in_s: float
     )
 
 
-def score(session: HeadSession) -> dict[str, tuple[FixationEvaluation, float]]:
+def score(session: HeadSession) -> tuple[dict[str, tuple[FixationEvaluation, float]], HeadCorrected]:
     out: dict[str, tuple[FixationEvaluation, float]] = {}
     t0 = time.perf_counter()
     plain = fit_calibration(session.data, "gp", rng=np.random.default_rng(0))
@@ -152,7 +152,29 @@ def score(session: HeadSession) -> dict[str, tuple[FixationEvaluation, float]]:
         ),
         0.0,
     )
-    return out
+    return out, HeadCorrected(model, correction)
+
+
+def latency_us(model: HeadCorrected, session: HeadSession, n: int = 2000) -> tuple[float, float]:
+    """Per-sample live predict latency [us] (p50, p99) over validation samples with a head pose."""
+    ok = np.flatnonzero(np.all(np.isfinite(session.val_left), axis=1) & np.all(np.isfinite(session.val_right), axis=1))
+    samples = [
+        BinocularSample(
+            float(session.val_t_s[i]),
+            PupilObs(float(session.val_left[i, 0]), float(session.val_left[i, 1]), True),
+            PupilObs(float(session.val_right[i, 0]), float(session.val_right[i, 1]), True),
+            HeadPoseSample(float(session.val_t_s[i]), Vec3(*session.val_head_xyz[i]), tuple(session.val_head_q[i])),
+        )
+        for i in ok[:n]
+    ]
+    for s in samples[:50]:
+        model.predict_one(s)
+    times = []
+    for s in samples:
+        t0 = time.perf_counter_ns()
+        model.predict_one(s)
+        times.append((time.perf_counter_ns() - t0) / 1000.0)
+    return float(np.percentile(times, 50)), float(np.percentile(times, 99))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'seed':>4} {'moved':>6} {'turned':>6} | " + " | ".join(f"{k:>22}" for k in ("gp pupils", "poly-plain", "gp+head", "poly+head")))
     for seed in range(n):
         session = simulate_head_free(seed)
-        scored = score(session)
+        scored, model = score(session)
+        last_model, last_session = model, session
         cells = []
         for name in ("gp pupils", "poly-plain", "gp+head", "poly+head"):
             ev, fit_s = scored[name]
@@ -182,13 +205,18 @@ def main(argv: list[str] | None = None) -> int:
         mean = float(np.mean([e.summary.euclid_mean_cm for e in evs]))
         worst = max(e.worst_cm for e in evs)
         cov = float(np.mean([e.coverage_95 for e in evs if e.coverage_95 is not None] or [math.nan]))
-        unflagged = sum(e.n_unflagged_over(3.0) or 0 for e in evs)
         total = sum(e.summary.n for e in evs)
-        print(f"{name:<11} {mean:9.2f} {worst:7.2f} {cov:10.0%} {unflagged:>8}/{total:<6}")
+        counts = [e.n_unflagged_over(3.0) for e in evs]
+        # A model without an sd flags nothing: every fixation over 3 cm is unflagged.
+        unflagged = sum(e.n_over_cm(3.0) if c is None else c for e, c in zip(evs, counts, strict=True))
+        cov_text = "no sd" if math.isnan(cov) else f"{cov:.0%}"
+        print(f"{name:<11} {mean:9.2f} {worst:7.2f} {cov_text:>10} {unflagged:>8}/{total:<6}")
     gp_head = float(np.mean([e.summary.euclid_mean_cm for e in rows["gp+head"]]))
     verdict = "met" if gp_head <= TARGET_CM else "NOT met"
     print(f"\ntarget (issue 14): pupils and head pose, head-free, <= {TARGET_CM:.1f} cm: {gp_head:.2f} cm, {verdict}")
     print(f"gp+head fit time (geometry + GP): median {np.median(fit_times):.1f} s")
+    p50, p99 = latency_us(last_model, last_session)
+    print(f"gp+head predict latency per live sample (predict_one with its head pose): p50 {p50:.0f} us, p99 {p99:.0f} us (issue target p99 <= 100 us)")
     return 0
 
 

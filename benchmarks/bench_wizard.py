@@ -4,7 +4,8 @@ One command: ``.venv/bin/python -m benchmarks.bench_wizard``. The real ``Vergenc
 the default settings (120 s path, 9 still points, GP) on the simulated devices (GT3D-like
 participant with glints, chin-rest drift), stepped in simulated time; once with
 ``calibration.inputs = auto`` (glints used where the tracker has them) and once with pupils
-alone. Printed: the validation table's mean per-fixation error, GP and the polynomial baseline,
+alone; then the participant head-free (``sim.head_support = free``: motion capture on the head,
+no chin rest), where auto takes the head pose. Printed: the validation table's mean per-fixation error, GP and the polynomial baseline,
 as the wizard's result shows it (issue 14 target: <= 1.0 cm).
 """
 
@@ -20,10 +21,10 @@ from backend.runtime.system import VergenceSystem
 from backend.study.store import Store
 
 
-def run_once(inputs: str) -> dict[str, object]:
+def run_once(inputs: str, head_support: str = "chin_rest") -> dict[str, object]:
     settings = Settings(
         data_dir=Path(tempfile.mkdtemp(prefix="vergence-bench-wizard-")),
-        sim={"arm_model": "builtin"},
+        sim={"arm_model": "builtin", "head_support": head_support},
         calibration={"inputs": inputs},
         server={"enable_viser": False},
     )
@@ -58,14 +59,14 @@ def run_once(inputs: str) -> dict[str, object]:
 
 def main() -> int:
     logging.disable(logging.WARNING)
-    print(f"{'calibration.inputs':18s} {'used':9s} {'glints':>7s} {'GP [cm]':>8s} {'poly [cm]':>9s} {'n':>3s} {'>4 cm':>6s} {'time':>6s}")
-    for inputs in ("auto", "pupil"):
+    print(f"{'participant':11s} {'calibration.inputs':18s} {'used':10s} {'glints':>7s} {'GP [cm]':>8s} {'poly [cm]':>9s} {'n':>3s} {'>4 cm':>6s} {'time':>6s}")
+    for head_support, inputs in (("chin_rest", "auto"), ("chin_rest", "pupil"), ("free", "auto")):
         t0 = time.perf_counter()
-        r = run_once(inputs)
+        r = run_once(inputs, head_support)
         share = r["glint_share"]
         share_text = f"{100 * share:.0f} %" if isinstance(share, float) else "-"
         print(
-            f"{inputs:18s} {r['inputs']!s:9s} {share_text:>7s} {r['gp_cm']:8.2f} {r['poly_cm']:9.2f} "
+            f"{head_support:11s} {inputs:18s} {r['inputs']!s:10s} {share_text:>7s} {r['gp_cm']:8.2f} {r['poly_cm']:9.2f} "
             f"{r['n']!s:>3s} {r['over_4cm']!s:>6s} {time.perf_counter() - t0:5.0f}s",
             flush=True,
         )

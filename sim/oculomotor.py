@@ -233,12 +233,14 @@ class Oculomotor:
         self._hist.append((t_s, *desired))
 
     def counter_rotate(self, delta: DesiredAngles) -> None:
-        """The vestibulo-ocular reflex: the head moved, and the eyes turn by ``delta`` in the
-        head (version and vergence) to keep the same point on the fovea. Modelled as ideal
-        (gain 1, no latency; the rotational VOR's gain is ~0.95-1 with a visible target and its
-        latency ~10 ms, Leigh & Zee 2015, The Neurology of Eye Movements, ch. 2). The desired
-        angles' history moves with it, so pursuit and vergence do not read the head's movement
-        as the target's."""
+        """The head moved: the angles that keep the target on both foveas changed by ``delta``
+        (version and vergence), and the eyes follow at once. The angles are in the world, so a
+        head rotation changes nothing here (the rotational VOR, gain 1); what the head's
+        translation changes is the translational VOR, modelled as ideal too (gain 1, no latency;
+        it is in fact weaker and ~10 ms late, Leigh & Zee 2015, The Neurology of Eye Movements,
+        ch. 2 and 7: a head-free participant's head moves slowly enough that fixation corrects
+        the rest). The history of desired angles moves with it, so pursuit and vergence do not
+        read the head's movement as the target's."""
         if not any(delta):
             return
         self.version_az_deg += delta[0]

@@ -140,6 +140,7 @@ class CalibrationInputsOut(BaseModel):
     tolerance_mm: float
     tolerance_deg: float
     warning: str = Field(description="what to do before starting; empty when nothing is wrong")
+    note: str = Field("", description="how the inputs will be chosen or used; empty when there is nothing to say")
 
     @classmethod
     def of(cls, c: CalibrationInputs, window_s: float) -> CalibrationInputsOut:
@@ -158,6 +159,7 @@ class CalibrationInputsOut(BaseModel):
             tolerance_mm=c.tolerance_mm,
             tolerance_deg=c.tolerance_deg,
             warning=c.warning,
+            note=c.note,
         )
 
 

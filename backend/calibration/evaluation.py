@@ -228,6 +228,9 @@ class FixationEvaluation:
     def n_missing(self) -> int:
         return int(np.sum(self.n_samples == 0))
 
+    def n_over_cm(self, limit_cm: float) -> int:
+        return int(np.sum(self.error_cm > limit_cm))
+
     @property
     def n_over_4cm(self) -> int:
         return int(np.sum(self.error_cm > OUTLIER_CM))

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,6 +55,10 @@ _FIT_FRAMES = 3000
 # The principal point starts at the pupils' median (cameras are set up to centre the eye) and
 # may move from it by about this much: it trades off against the camera's rotation.
 _PRINCIPAL_SD_PX = 30.0
+# The primary position starts at the mean gaze direction in the head and may move by this much.
+_PRIMARY_SD_RAD = 0.3
+_N_PRIORS = 5  # radius, principal point (2), primary position (2)
+GEOMETRY_SIZE = 18
 MIN_HEAD_FRAMES = 100
 # Eye-centre displacement beyond the calibrated range that doubles nothing yet [cm], and the
 # sd it then adds per cm: a design choice that gates off a head far from where it was learnt
@@ -125,8 +129,9 @@ class EyeGeometry:
     principal_px: FloatArray  # (2,)
     centre_in_head_cm: FloatArray  # (3,) rotation centre in the head frame
     pupil_radius_cm: float
-    kappa_rad: FloatArray  # (2,) optical minus visual axis (azimuth, elevation)
+    kappa_rad: FloatArray  # (2,) optical minus visual axis at the primary position (az, el)
     rms_px: float  # fit residual
+    primary_rad: FloatArray = field(default_factory=lambda: np.zeros(2))  # (2,) primary gaze in the head (az, el)
 
     def to_array(self) -> FloatArray:
         return np.concatenate(
@@ -139,15 +144,18 @@ class EyeGeometry:
                 [self.pupil_radius_cm],
                 self.kappa_rad,
                 [self.rms_px],
+                self.primary_rad,
             ]
         )
 
     @staticmethod
     def from_array(a: FloatArray) -> EyeGeometry:
         a = np.asarray(a, dtype=np.float64).reshape(-1)
-        if a.shape != (16,) or not np.all(np.isfinite(a)):
+        if a.shape != (GEOMETRY_SIZE,) or not np.all(np.isfinite(a)):
             raise CalibrationError("the calibration's head geometry is damaged; fit a new calibration")
-        return EyeGeometry(a[0:3], a[3:6], float(a[6]), a[7:9], a[9:12], float(a[12]), a[13:15], float(a[15]))
+        return EyeGeometry(
+            a[0:3], a[3:6], float(a[6]), a[7:9], a[9:12], float(a[12]), a[13:15], float(a[15]), a[16:18]
+        )
 
     def project(self, points_cm: FloatArray) -> FloatArray:
         q = (points_cm - self.camera_cm) @ rotation_matrix(self.camera_rotvec).T
@@ -158,8 +166,19 @@ class EyeGeometry:
         (n, 3, 3), looking at ``targets_cm`` (n, 3). Kappa is fixed in the head: it turns with it."""
         d = targets_cm - centres_cm
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        d_head = np.einsum("nji,nj->ni", head_rot, d)
-        o = np.einsum("nij,nj->ni", head_rot, _unfick(_fick(d_head) + self.kappa_rad))
+        v = np.einsum("nji,nj->ni", head_rot, d)  # the visual axis in the head
+        # Listing's law (Helmholtz 1867; Tweed & Vilis 1990): the eye reaches each gaze from the
+        # primary position by the one rotation about an axis perpendicular to the primary
+        # direction a, i.e. the shortest rotation taking a to v. The optical axis, kappa off
+        # the visual one at the primary position, turns with it.
+        a = _unfick(self.primary_rad[None, :])[0]
+        o0 = _unfick((self.primary_rad + self.kappa_rad)[None, :])[0]
+        k = np.cross(np.broadcast_to(a, v.shape), v)
+        s = np.linalg.norm(k, axis=1, keepdims=True)
+        c = (v @ a)[:, None]
+        k = k / np.maximum(s, 1e-12)
+        o = o0 * c + np.cross(k, np.broadcast_to(o0, v.shape)) * s + k * (k @ o0)[:, None] * (1.0 - c)
+        o = np.einsum("nij,nj->ni", head_rot, o)
         return self.project(centres_cm + self.pupil_radius_cm * o)
 
     def optical_axes(self, pupils_px: FloatArray, centres_cm: FloatArray) -> FloatArray:
@@ -214,11 +233,16 @@ def fit_eye_geometry(
     d0 = x - head_ref
     ang = _fick(d0 / np.linalg.norm(d0, axis=1, keepdims=True))
     px_per_rad = float(np.std(p) / max(float(np.std(ang)), 1e-3))
+    # The mean gaze direction in the head frame: where the primary position starts.
+    d_head = np.einsum("nji,nj->ni", hr, d0 / np.linalg.norm(d0, axis=1, keepdims=True)).mean(axis=0)
+    primary0 = _fick((d_head / np.linalg.norm(d_head))[None, :])[0]
 
     def unpack(th: FloatArray) -> EyeGeometry:
         # Log-parameters clipped: a start that runs away must not overflow.
         focal, radius = math.exp(min(th[6], 15.0)), math.exp(min(th[10], 3.0))
-        return EyeGeometry(th[0:3], th[3:6], focal, principal + th[13:15], th[7:10], radius, th[11:13], 0.0)
+        return EyeGeometry(
+            th[0:3], th[3:6], focal, principal + th[13:15], th[7:10], radius, th[11:13], 0.0, primary0 + th[15:17]
+        )
 
     def residual(th: FloatArray, p: FloatArray, hx: FloatArray, hr: FloatArray, x: FloatArray) -> FloatArray:
         g = unpack(th)
@@ -227,6 +251,7 @@ def fit_eye_geometry(
         prior = [
             (g.pupil_radius_cm - PUPIL_RADIUS_CM) / _PUPIL_RADIUS_SD_CM,
             *(th[13:15] / _PRINCIPAL_SD_PX),
+            *(th[15:17] / _PRIMARY_SD_RAD),
         ]
         return np.concatenate([(pred - p).ravel(), prior])
 
@@ -253,6 +278,7 @@ def fit_eye_geometry(
                             [math.log(PUPIL_RADIUS_CM)],
                             [0.0, 0.0],  # kappa
                             [0.0, 0.0],  # principal point from the pupils' median
+                            [0.0, 0.0],  # primary position from the mean gaze
                         ]
                     )
                 )
@@ -277,17 +303,18 @@ def fit_eye_geometry(
     assert best is not None
     # Frames the model cannot explain (a saccade or a lid edge on the pupil, a glint taken for
     # it, a target not yet caught up with) are dropped once, beyond 3 rms, and the fit redone.
-    err = np.linalg.norm(best.fun[:-3].reshape(-1, 2), axis=1)
+    err = np.linalg.norm(best.fun[:-_N_PRIORS].reshape(-1, 2), axis=1)
     inlier = err <= 3.0 * float(np.sqrt(np.mean(err**2)))
     if MIN_HEAD_FRAMES <= inlier.sum() < len(err):
         best = least_squares(
             residual, best.x, args=(p[inlier], hx[inlier], hr[inlier], x[inlier]), x_scale="jac", max_nfev=300
         )
     g = unpack(best.x)
-    rms = float(np.sqrt(np.mean(best.fun[:-3] ** 2)))
+    rms = float(np.sqrt(np.mean(best.fun[:-_N_PRIORS] ** 2)))
     log.info("eye geometry: camera at %s cm, f %.0f px, rms %.2f px", np.round(g.camera_cm, 1), g.focal_px, rms)
     return EyeGeometry(
-        g.camera_rotvec, g.camera_cm, g.focal_px, g.principal_px, g.centre_in_head_cm, g.pupil_radius_cm, g.kappa_rad, rms
+        g.camera_rotvec, g.camera_cm, g.focal_px, g.principal_px, g.centre_in_head_cm, g.pupil_radius_cm, g.kappa_rad, rms,
+        g.primary_rad,
     )
 
 

@@ -82,7 +82,7 @@ from backend.calibration.gp import (
     cover_points,
     fit_hyperparameters,
 )
-from backend.calibration.head import SD_PER_EXCESS_CM, HeadCorrection, quaternions_to_matrices
+from backend.calibration.head import GEOMETRY_SIZE, SD_PER_EXCESS_CM, HeadCorrection, quaternions_to_matrices
 from backend.calibration.robust import inlier_mask
 from backend.calibration.sync import estimate_column_lags, estimate_lag
 from backend.errors import CalibrationError
@@ -934,8 +934,8 @@ def load_model(data: bytes) -> GPCalibration | PolynomialCalibration | GlintCorr
         return HeadCorrected(
             base,
             HeadCorrection.from_arrays(
-                storage.require(arrays, "head_eye_left", (16,)),
-                storage.require(arrays, "head_eye_right", (16,)),
+                storage.require(arrays, "head_eye_left", (GEOMETRY_SIZE,)),
+                storage.require(arrays, "head_eye_right", (GEOMETRY_SIZE,)),
                 storage.require(arrays, "head_ref_xyz", (3,)),
                 storage.require(arrays, "head_ref_rot", (3, 3)),
                 storage.require(arrays, "head_seen", (2, 2, 3)),

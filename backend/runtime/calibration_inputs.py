@@ -14,6 +14,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
+from backend.calibration.model import HEAD_SPAN_TO_LEARN_CM
 from backend.runtime.head_pose import HeadMotion, HeadPoseBuffer
 from backend.types import BinocularSample
 
@@ -86,6 +87,7 @@ class CalibrationInputs:
     tolerance_mm: float
     tolerance_deg: float
     warning: str  # what to do before starting; "" when nothing is wrong
+    note: str = ""  # how the inputs will be chosen or used; "" when there is nothing to say
 
     @property
     def mode_label(self) -> str:
@@ -112,11 +114,27 @@ def assess(
         inputs_setting == "auto"
         and all(math.isfinite(v) and v >= AUTO_GLINT_SHARE for v in (left, right))
     )
+    # "auto" takes the head pose only where the head moves enough to learn its geometry from
+    # (backend.calibration.model.HEAD_SPAN_TO_LEARN_CM); the recent motion is the best guess.
+    auto_head = inputs_setting == "auto" and head_pose_name is not None and rate > 0
+    learnable = motion is not None and motion.translation_mm >= 10.0 * HEAD_SPAN_TO_LEARN_CM
     mode: InputMode
-    if "head" in inputs_setting or (inputs_setting == "auto" and head_pose_name is not None and rate > 0):
+    if "head" in inputs_setting or (auto_head and learnable):
         mode = "head_pose"
     else:
         mode = "pupil+cr" if with_glints else "pupil"
+    if mode == "head_pose":
+        note = (
+            "Ask the participant to move their head a little (a few cm, a few degrees) now and then while "
+            "following the path: the calibration learns the head's geometry from that movement."
+        )
+    elif auto_head:
+        note = (
+            f"The calibration uses the head pose if the head moves at least {10.0 * HEAD_SPAN_TO_LEARN_CM:.0f} mm "
+            f"while the participant follows the path; a head held still is calibrated on {INPUT_LABEL[mode]}."
+        )
+    else:
+        note = ""
     tol_mm, tol_deg = HEAD_MOTION_TOLERANCE[mode]
     warning = ""
     if frames == 0:
@@ -144,4 +162,5 @@ def assess(
         tolerance_mm=tol_mm,
         tolerance_deg=tol_deg,
         warning=warning,
+        note=note,
     )

@@ -281,7 +281,11 @@ function advice(cal) {
   } else if (v <= 4) {
     showNotice(box, "warn", `Usable calibration: ${fmt(v)} cm mean 3-D error on the still points.`, "Accept it, or redo it if the participant moved or lost the marker.");
   } else {
-    showNotice(box, "error", `Poor calibration: ${fmt(v)} cm mean 3-D error on the still points.`, "Redo it: check the participant's head is still and they can see the marker throughout.");
+    const redo =
+      cal.inputs === "pupil+head"
+        ? "Redo it: ask the participant to move their head a little (a few cm, a few degrees) now and then while following the path, as the head's geometry is learnt from that movement, and check on the Devices page that the head pose source tracks the head."
+        : "Redo it: check the participant's head is still and they can see the marker throughout.";
+    showNotice(box, "error", `Poor calibration: ${fmt(v)} cm mean 3-D error on the still points.`, redo);
   }
 }
 
@@ -320,6 +324,9 @@ const plural = (n, one, many) => `${count(n)} ${n === 1 ? one : many}`;
 // calibration follow a head that drifts; pupils alone do not.
 export function inputsText(cal) {
   const share = typeof cal.glint_share === "number" ? `${Math.round(100 * cal.glint_share)} %` : null;
+  if (cal.inputs === "pupil+head") {
+    return "Inputs: pupils and the head pose; the head's movement, measured by the head pose source, is taken out, so the cursor follows a head that moves.";
+  }
   if (cal.inputs === "pupil+cr") {
     return `Inputs: pupils and glints (glints found in ${share ?? "most"} of the frames); head drift is measured by the glints and taken out.`;
   }
@@ -556,6 +563,7 @@ export function inputsLines(i) {
   ];
   if (i.head_translation_mm !== null && i.head_translation_mm !== undefined)
     lines.push(`The head moved ${fmt(i.head_translation_mm, 1)} mm and ${fmt(i.head_rotation_deg, 1)}° in the last ${fmt(i.window_s, 0)} s (${i.mode_label} tolerate ${i.tolerance_mm} mm).`);
+  if (i.note) lines.push(i.note);
   return lines;
 }
 
