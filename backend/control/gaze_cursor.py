@@ -45,7 +45,7 @@ from backend.devices import ArmDevice
 from backend.gaze.binocular import BinocularDwellDetector
 from backend.gaze.events import Blink, Fixation, Wink
 from backend.gaze.wink import WinkDetector
-from backend.types import ArmCommand, BinocularSample, GazePoint, GripperState, PupilObs, Vec3
+from backend.types import ArmCommand, BinocularSample, GazePoint, GripperState, HeadPoseSample, PupilObs, Vec3
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +146,7 @@ class GazeCursor:
         self._events: deque[ControlEvent] = deque(maxlen=200)
         self._recent: deque[GazePoint] = deque()
         self._watchdog_tripped = False
+        self._head_pose: HeadPoseSample | None = None  # the last sample's (a head-pose calibration needs it)
         self._goal_deadline_s = 0.0
         # The last seconds of samples with the arm's state, for the drift correction's windows.
         self._tracked: deque[TrackedSample] = deque(maxlen=int(3.0 * gaze_rate_hz))
@@ -161,6 +162,7 @@ class GazeCursor:
         with self._lock:
             issued: IssuedCommand | None = None
             gaze = None
+            self._head_pose = sample.head_pose
             if sample.both_valid:
                 gaze = self.mapper.predict_one(sample)
                 if gaze is not None:
@@ -190,10 +192,13 @@ class GazeCursor:
 
     def _on_fixation(self, fixation: Fixation) -> IssuedCommand | None:
         t = fixation.t_end_s
+        # The fixation's pupils with the head pose of its last frame: a head-pose calibration
+        # answers only with one (the head moves slowly against a fixation's length).
         centroid = BinocularSample(
             t,
             PupilObs(fixation.left_px[0], fixation.left_px[1], True),
             PupilObs(fixation.right_px[0], fixation.right_px[1], True),
+            self._head_pose,
         )
         point = self.mapper.predict_one(centroid)
         if point is None:
