@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -155,8 +156,9 @@ def score(session: HeadSession) -> tuple[dict[str, tuple[FixationEvaluation, flo
     return out, HeadCorrected(model, correction)
 
 
-def latency_us(model: HeadCorrected, session: HeadSession, n: int = 2000) -> tuple[float, float]:
-    """Per-sample live predict latency [us] (p50, p99) over validation samples with a head pose."""
+def latency_us(model: HeadCorrected, session: HeadSession, n: int = 2000) -> dict[str, tuple[float, float]]:
+    """Per-sample live predict latency [us] (p50, p99) over validation samples with a head pose,
+    and of the GP alone on the same samples (alternating rounds, one process)."""
     ok = np.flatnonzero(np.all(np.isfinite(session.val_left), axis=1) & np.all(np.isfinite(session.val_right), axis=1))
     samples = [
         BinocularSample(
@@ -167,14 +169,16 @@ def latency_us(model: HeadCorrected, session: HeadSession, n: int = 2000) -> tup
         )
         for i in ok[:n]
     ]
-    for s in samples[:50]:
-        model.predict_one(s)
-    times = []
-    for s in samples:
-        t0 = time.perf_counter_ns()
-        model.predict_one(s)
-        times.append((time.perf_counter_ns() - t0) / 1000.0)
-    return float(np.percentile(times, 50)), float(np.percentile(times, 99))
+    out: dict[str, list[float]] = {"gp+head": [], "gp alone": []}
+    for _ in range(2):
+        for name, predict in (("gp+head", model.predict_one), ("gp alone", model.model.predict_one)):
+            for s in samples[:50]:
+                predict(s)
+            for s in samples:
+                t0 = time.perf_counter_ns()
+                predict(s)
+                out[name].append((time.perf_counter_ns() - t0) / 1000.0)
+    return {k: (float(np.percentile(v, 50)), float(np.percentile(v, 99))) for k, v in out.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -215,8 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     verdict = "met" if gp_head <= TARGET_CM else "NOT met"
     print(f"\ntarget (issue 14): pupils and head pose, head-free, <= {TARGET_CM:.1f} cm: {gp_head:.2f} cm, {verdict}")
     print(f"gp+head fit time (geometry + GP): median {np.median(fit_times):.1f} s")
-    p50, p99 = latency_us(last_model, last_session)
-    print(f"gp+head predict latency per live sample (predict_one with its head pose): p50 {p50:.0f} us, p99 {p99:.0f} us (issue target p99 <= 100 us)")
+    for name, (p50, p99) in latency_us(last_model, last_session).items():
+        print(f"predict latency per live sample, {name:8s}: p50 {p50:5.0f} us, p99 {p99:5.0f} us (issue target p99 <= 100 us)")
+    print(f"load average while timing: {os.getloadavg()[0]:.2f} (2 cores; other work inflates the tail)")
     return 0
 
 

@@ -442,3 +442,117 @@ class HeadCorrection:
             np.asarray(ref_rot, dtype=np.float64).reshape(3, 3),
             np.asarray(seen, dtype=np.float64).reshape(2, 2, 3),
         )
+
+
+Vec = tuple[float, float, float]
+
+
+def _t3(a: FloatArray) -> Vec:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+class LiveHeadCorrection:
+    """``HeadCorrection`` for one sample at a time, on plain floats: the live path's dozen NumPy
+    calls on arrays of one cost more than the arithmetic (tests check it against the arrays)."""
+
+    def __init__(self, head: HeadCorrection) -> None:
+        self._eyes = []
+        for g, c0 in zip((head.left, head.right), head.reference_centres(), strict=True):
+            rc = rotation_matrix(g.camera_rotvec)
+            self._eyes.append(
+                (
+                    tuple(float(v) for v in rc.ravel()),
+                    _t3(g.camera_cm),
+                    float(g.focal_px),
+                    (float(g.principal_px[0]), float(g.principal_px[1])),
+                    _t3(g.centre_in_head_cm),
+                    float(g.pupil_radius_cm),
+                    _t3(c0),
+                )
+            )
+        self._seen = [
+            (tuple(float(v) - EXCESS_MARGIN_CM for v in head.seen_cm[e, 0]), tuple(float(v) + EXCESS_MARGIN_CM for v in head.seen_cm[e, 1]))
+            for e in range(2)
+        ]
+
+    @staticmethod
+    def rotation(q_wxyz: tuple[float, float, float, float]) -> tuple[float, ...]:
+        w, x, y, z = q_wxyz
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return (
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        )  # fmt: skip
+
+    def centres(self, p: Vec, r: tuple[float, ...]) -> tuple[Vec, Vec]:
+        out = []
+        for eye in self._eyes:
+            c = eye[4]
+            out.append(
+                (
+                    p[0] + r[0] * c[0] + r[1] * c[1] + r[2] * c[2],
+                    p[1] + r[3] * c[0] + r[4] * c[1] + r[5] * c[2],
+                    p[2] + r[6] * c[0] + r[7] * c[1] + r[8] * c[2],
+                )
+            )
+        return out[0], out[1]
+
+    def to_reference(self, e: int, x_px: float, y_px: float, centre: Vec) -> tuple[float, float]:
+        """One eye's pupil as seen with the head at the reference pose (``HeadCorrection.to_reference``)."""
+        rc, cam, f, (px, py), _, rad, c0 = self._eyes[e]
+        a, b = (x_px - px) / f, (y_px - py) / f
+        # The camera's ray in the world: rc^T (a, b, 1).
+        dx = rc[0] * a + rc[3] * b + rc[6]
+        dy = rc[1] * a + rc[4] * b + rc[7]
+        dz = rc[2] * a + rc[5] * b + rc[8]
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / n, dy / n, dz / n
+        wx, wy, wz = cam[0] - centre[0], cam[1] - centre[1], cam[2] - centre[2]
+        bb = dx * wx + dy * wy + dz * wz
+        disc = bb * bb - (wx * wx + wy * wy + wz * wz - rad * rad)
+        t = -bb - math.sqrt(disc if disc > 0.0 else 0.0)
+        ox, oy, oz = wx + t * dx, wy + t * dy, wz + t * dz
+        n = math.sqrt(ox * ox + oy * oy + oz * oz)
+        sx = c0[0] + rad * ox / n - cam[0]
+        sy = c0[1] + rad * oy / n - cam[1]
+        sz = c0[2] + rad * oz / n - cam[2]
+        qx = rc[0] * sx + rc[1] * sy + rc[2] * sz
+        qy = rc[3] * sx + rc[4] * sy + rc[5] * sz
+        qz = rc[6] * sx + rc[7] * sy + rc[8] * sz
+        return px + f * qx / qz, py + f * qy / qz
+
+    def excess_cm(self, centres: tuple[Vec, Vec]) -> float:
+        worst = 0.0
+        for e, c in enumerate(centres):
+            lo, hi = self._seen[e]
+            c0 = self._eyes[e][6]
+            total = 0.0
+            for k in range(3):
+                d = c[k] - c0[k]
+                ex = lo[k] - d if d < lo[k] else d - hi[k] if d > hi[k] else 0.0
+                total += ex * ex
+            worst = max(worst, math.sqrt(total))
+        return worst
+
+    def move_point(self, x: Vec, centres: tuple[Vec, Vec]) -> Vec:
+        """A point seen from the reference eyes, moved with them to ``centres``."""
+        (l0, r0), (l1, r1) = (self._eyes[0][6], self._eyes[1][6]), centres
+        u = (x[0] - l0[0], x[1] - l0[1], x[2] - l0[2])
+        nu = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        u = (u[0] / nu, u[1] / nu, u[2] / nu)
+        v = (x[0] - r0[0], x[1] - r0[1], x[2] - r0[2])
+        nv = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        v = (v[0] / nv, v[1] / nv, v[2] / nv)
+        w0 = (l1[0] - r1[0], l1[1] - r1[1], l1[2] - r1[2])
+        b = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+        d = u[0] * w0[0] + u[1] * w0[1] + u[2] * w0[2]
+        e = v[0] * w0[0] + v[1] * w0[1] + v[2] * w0[2]
+        den = max(1.0 - b * b, 1e-12)
+        s, t = (b * e - d) / den, (e - b * d) / den
+        return (
+            0.5 * (l1[0] + s * u[0] + r1[0] + t * v[0]),
+            0.5 * (l1[1] + s * u[1] + r1[1] + t * v[1]),
+            0.5 * (l1[2] + s * u[2] + r1[2] + t * v[2]),
+        )

@@ -82,7 +82,13 @@ from backend.calibration.gp import (
     cover_points,
     fit_hyperparameters,
 )
-from backend.calibration.head import GEOMETRY_SIZE, SD_PER_EXCESS_CM, HeadCorrection, quaternions_to_matrices
+from backend.calibration.head import (
+    GEOMETRY_SIZE,
+    SD_PER_EXCESS_CM,
+    HeadCorrection,
+    LiveHeadCorrection,
+    quaternions_to_matrices,
+)
 from backend.calibration.robust import inlier_mask
 from backend.calibration.sync import estimate_column_lags, estimate_lag
 from backend.errors import CalibrationError
@@ -725,6 +731,7 @@ class HeadCorrected:
         self.info = model.info
         self.info["inputs"] = self.inputs
         self.info["head_geometry_rms_px"] = [correction.left.rms_px, correction.right.rms_px]
+        self._live = LiveHeadCorrection(correction)
 
     def predict(
         self,
@@ -767,6 +774,17 @@ class HeadCorrected:
         pose = sample.head_pose
         if not sample.both_valid or pose is None or not pose.valid:
             return None
+        if isinstance(self.model, GPCalibration):  # plain floats on the hot path, as ``predict``
+            live = self._live
+            centres = live.centres(pose.position_cm, live.rotation(pose.orientation_wxyz))
+            lx, ly = live.to_reference(0, sample.left.x_px, sample.left.y_px, centres[0])
+            rx, ry = live.to_reference(1, sample.right.x_px, sample.right.y_px, centres[1])
+            g = self.model.predict_xy(sample.t_s, lx, ly, rx, ry)
+            if g is None:
+                return None
+            extra = SD_PER_EXCESS_CM * live.excess_cm(centres)
+            sd = g.sd_cm if extra == 0.0 else Vec3(*(math.sqrt(v * v + extra * extra) for v in g.sd_cm))
+            return GazePoint(g.t_s, Vec3(*live.move_point(g.xyz_cm, centres)), sd)
         m, s = self.predict(
             np.array([[sample.left.x_px, sample.left.y_px]]),
             np.array([[sample.right.x_px, sample.right.y_px]]),

@@ -178,3 +178,27 @@ def test_inputs_choose_the_head_pose_only_where_it_can_be_learnt() -> None:
         with_inputs(CalibrationData(t, left, right, x), "pupil+head")
     with pytest.raises(CalibrationError, match="position and its orientation"):
         CalibrationData(t, left, right, x, None, None, hx, None)
+
+
+def test_the_live_path_on_plain_floats_gives_what_the_arrays_give() -> None:
+    """GP calibrations answer live through ``LiveHeadCorrection`` (plain floats); files through
+    the arrays. Both, with the sd's growth beyond the calibrated head movements, must agree."""
+    rng = np.random.default_rng(8)
+    left, right, hx, hq, x = _frames(500, rng, move_cm=0.6, turn_deg=2.0)
+    t = np.arange(len(x)) / 60.0
+    data, correction = with_inputs(CalibrationData(t, left, right, x, None, None, hx, hq), "pupil+head")
+    assert isinstance(correction, HeadCorrection)
+    model = HeadCorrected(fit_calibration(data, "gp", rng=np.random.default_rng(0)), correction)
+    near = _frames(15, np.random.default_rng(9), move_cm=0.5, turn_deg=1.5)
+    far = _frames(15, np.random.default_rng(9), move_cm=0.5, turn_deg=1.5, shift=(1.5, -1.0, 0.5))
+    for lp, rp, px, pq, _ in (near, far):
+        mean, sd = model.predict(lp, rp, head_xyz_cm=px, head_q_wxyz=pq)
+        assert sd is not None
+        for i in range(len(lp)):
+            pose = HeadPoseSample(float(i), Vec3(*px[i]), tuple(float(v) for v in pq[i]))  # type: ignore[arg-type]
+            live = model.predict_one(
+                BinocularSample(float(i), PupilObs(float(lp[i, 0]), float(lp[i, 1]), True), PupilObs(float(rp[i, 0]), float(rp[i, 1]), True), pose)
+            )
+            assert live is not None
+            assert np.allclose(live.xyz_cm, mean[i], atol=1e-4), (live.xyz_cm, mean[i])
+            assert np.allclose(live.sd_cm, sd[i], rtol=1e-3, atol=1e-4), (live.sd_cm, sd[i])
