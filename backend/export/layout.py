@@ -33,6 +33,7 @@ MODALITIES: dict[str, str] = {
     "gaze_binocular": "eyetrack",
     "gaze_3d": "eyetrack",
     "plane_gaze": "eyetrack",
+    "head_pose": "motion",
     "robot_state": "motion",
     "emg": "emg",
     "events": "beh",
@@ -311,7 +312,7 @@ CONVENTIONS: tuple[str, ...] = (
     "<code> is the participant's pseudonymous code; <session> and <import> are Vergence's ids; "
     "<stream> is the recording's stream name (letters, digits, underscores); <modality> follows the "
     "stream's kind (the standard stream it is, from its metadata; else its name): eyetrack (gaze_binocular, "
-    "gaze_3d, plane_gaze), motion (robot_state), emg (emg), beh (events) or misc (any other stream).",
+    "gaze_3d, plane_gaze), motion (robot_state, head_pose), emg (emg), beh (events) or misc (any other stream).",
     "Formats: ?formats=csv,parquet (the default) picks which data files a stream or EMG import gets; "
     "TSV and JSON files are always there.",
     "Times: t_s and onset are seconds since the session started (the recordings' clock); "

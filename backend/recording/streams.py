@@ -24,7 +24,7 @@ from typing import Any
 import pyarrow as pa
 
 from backend.errors import InputDataError
-from backend.types import ArmState, BinocularSample, GazePoint, PlaneGazeSample, PupilObs
+from backend.types import ArmState, BinocularSample, GazePoint, HeadPoseSample, PlaneGazeSample, PupilObs
 
 METADATA_KEY = b"vergence"
 FORMAT = "vergence-recording"
@@ -187,6 +187,22 @@ STREAMS: dict[str, StreamSpec] = {
             120.0,
         ),
         StreamSpec(
+            "head_pose",
+            "the participant's head pose in the targets' frame from the head pose source "
+            "(backend.types.HeadPoseSample): a point near the eyes and a unit quaternion",
+            (
+                Column("x_cm", pa.float64(), "cm", "head point x in the world frame"),
+                Column("y_cm", pa.float64(), "cm", "head point y in the world frame"),
+                Column("z_cm", pa.float64(), "cm", "head point z in the world frame"),
+                Column("qw", pa.float64(), "", "orientation quaternion, scalar part"),
+                Column("qx", pa.float64(), "", "orientation quaternion, x"),
+                Column("qy", pa.float64(), "", "orientation quaternion, y"),
+                Column("qz", pa.float64(), "", "orientation quaternion, z"),
+                Column("valid", pa.bool_(), "bool", "False: the head was not tracked (pose NaN)"),
+            ),
+            120.0,
+        ),
+        StreamSpec(
             "plane_gaze",
             "a 2-D remote eye tracker's point of regard on the workspace plane (backend.types.PlaneGazeSample)",
             (
@@ -266,6 +282,11 @@ def binocular_row(sample: BinocularSample, t_s: float) -> tuple[Any, ...]:
 def gaze_3d_row(point: GazePoint, t_s: float) -> tuple[float, ...]:
     p, s = point.xyz_cm, point.sd_cm
     return (t_s, p[0], p[1], p[2], s[0], s[1], s[2])
+
+
+def head_pose_row(sample: HeadPoseSample, t_s: float) -> tuple[Any, ...]:
+    p, q = sample.position_cm, sample.orientation_wxyz
+    return (t_s, p[0], p[1], p[2], q[0], q[1], q[2], q[3], sample.valid)
 
 
 def plane_gaze_row(sample: PlaneGazeSample, t_s: float) -> tuple[Any, ...]:

@@ -35,10 +35,10 @@ from typing import TYPE_CHECKING, Any
 from backend.control.gaze_cursor import ControlEvent, GazeCursor, GazeMapper
 from backend.errors import ConflictError
 from backend.recording.reader import describe_recording
-from backend.recording.streams import binocular_row, event_row, gaze_3d_row, robot_state_row
+from backend.recording.streams import binocular_row, event_row, gaze_3d_row, head_pose_row, robot_state_row
 from backend.recording.writer import Recording, StreamWriter
 from backend.runtime.loops import FixedRateLoop
-from backend.types import BinocularSample, GazePoint
+from backend.types import BinocularSample, GazePoint, HeadPoseSample
 
 if TYPE_CHECKING:
     from backend.runtime.system import VergenceSystem
@@ -98,6 +98,16 @@ class SessionRecorder:
                 device=f"{arm.name} ({arm.status().kind})",
             )
             self.events = self.recording.open_stream("events", device="vergence")
+            head = system.head_pose
+            # The head pose, where a source gives one: a head-pose calibration needs it to map
+            # the recorded pupils again offline.
+            self.head = (
+                self.recording.open_stream(
+                    "head_pose", rate_hz=head.nominal_rate_hz, device=f"{head.name} ({head.status().kind})"
+                )
+                if head is not None
+                else None
+            )
         except BaseException:
             self.recording.close()
             raise
@@ -121,6 +131,8 @@ class SessionRecorder:
     def start(self, live: bool) -> None:
         """Subscribe to the gaze topic; ``live``: also poll the arm in the recorder's own loop."""
         self.system.gaze_topic.subscribe(self.on_gaze)
+        if self.head is not None:
+            self.system.head_pose_topic.subscribe(self.on_head_pose)
         if live:
             self.start_loop()
 
@@ -136,6 +148,8 @@ class SessionRecorder:
                 return describe_recording(self.directory)
             self._stopped = True
         self.system.gaze_topic.unsubscribe(self.on_gaze)
+        if self.head is not None:
+            self.system.head_pose_topic.unsubscribe(self.on_head_pose)
         if self._loop is not None:
             self._loop.stop()
             self._loop = None
@@ -176,6 +190,12 @@ class SessionRecorder:
         if t < 0 or self._stopped:
             return
         self._append(self.gaze, binocular_row(sample, t))
+
+    def on_head_pose(self, sample: HeadPoseSample) -> None:
+        t = sample.t_s - self.t0_s
+        if t < 0 or self._stopped or self.head is None:
+            return
+        self._append(self.head, head_pose_row(sample, t))
 
     def on_gaze_point(self, point: GazePoint) -> None:
         # Only predictions for new device samples: the cursor also predicts fixation

@@ -30,6 +30,7 @@ from backend.recording.streams import (
     binocular_row,
     event_row,
     gaze_3d_row,
+    head_pose_row,
     plane_gaze_row,
     robot_state_row,
 )
@@ -38,6 +39,7 @@ from backend.types import (
     BinocularSample,
     GazePoint,
     GripperState,
+    HeadPoseSample,
     PlaneGazeSample,
     PupilObs,
     Vec3,
@@ -50,6 +52,7 @@ def _open_all(rec: Recording) -> dict[str, object]:
     return {
         "gaze_binocular": rec.open_stream("gaze_binocular", rate_hz=1000.0, device="test cameras"),
         "gaze_3d": rec.open_stream("gaze_3d"),
+        "head_pose": rec.open_stream("head_pose", device="test motion capture"),
         "plane_gaze": rec.open_stream("plane_gaze", rate_hz=None),
         "robot_state": rec.open_stream("robot_state", joints=3),
         "events": rec.open_stream("events"),
@@ -67,6 +70,7 @@ def test_every_standard_stream_round_trips_with_its_units_and_metadata(tmp_path:
             t = i * 0.01
             w["gaze_binocular"].append(binocular_row(BinocularSample(99.0, left, right), t))  # type: ignore[attr-defined]
             w["gaze_3d"].append(gaze_3d_row(GazePoint(99.0, Vec3(1, 2, 3), Vec3(0.1, 0.2, 0.3)), t))  # type: ignore[attr-defined]
+            w["head_pose"].append(head_pose_row(HeadPoseSample(99.0, Vec3(1.0, 75.0, 25.0), (1.0, 0.0, 0.0, 0.0), i != 3), t))  # type: ignore[attr-defined]
             w["plane_gaze"].append(plane_gaze_row(PlaneGazeSample(99.0, 640.0, 360.0, i % 2 == 0), t))  # type: ignore[attr-defined]
             w["robot_state"].append(robot_state_row(arm, t))  # type: ignore[attr-defined]
             w["events"].append(event_row(t, "move", {"to": [1, 2, 3], "sd": math.nan}))  # type: ignore[attr-defined]
@@ -100,6 +104,8 @@ def test_every_standard_stream_round_trips_with_its_units_and_metadata(tmp_path:
     )
     assert stream_metadata(tmp_path / "s" / "plane_gaze.arrows")["rate_hz"] is None
     assert stream_metadata(tmp_path / "s" / "gaze_3d.arrows")["units"]["sd_z_cm"] == "cm"
+    h = read_stream(tmp_path / "s" / "head_pose.arrows").to_pylist()
+    assert h[0]["y_cm"] == 75.0 and h[0]["qw"] == 1.0 and h[0]["valid"] is True and h[3]["valid"] is False
 
     r = read_stream(tmp_path / "s" / "robot_state.arrows")
     assert r.schema.names == [

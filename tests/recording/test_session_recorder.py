@@ -63,7 +63,8 @@ def test_recording_the_simulated_system_captures_what_it_produced(
 
     rate = system.gaze.nominal_rate_hz
     streams = summary["streams"]
-    assert set(streams) == {"gaze_binocular", "gaze_3d", "robot_state", "events"}
+    # The simulated participant has motion capture on the head: its pose is recorded too.
+    assert set(streams) == {"gaze_binocular", "gaze_3d", "head_pose", "robot_state", "events"}
     assert all(s["closed"] and not s["truncated"] for s in streams.values())
     gaze = read_stream(directory / "gaze_binocular.arrows")
     assert gaze.num_rows == produced  # every published sample, none before the session
@@ -74,6 +75,10 @@ def test_recording_the_simulated_system_captures_what_it_produced(
     assert streams["gaze_binocular"]["nominal_rate_hz"] == rate
 
     assert streams["gaze_3d"]["rows"] == 0  # no calibration maps gaze yet
+    head = read_stream(directory / "head_pose.arrows")
+    assert abs(head.num_rows - rate * 2.0) <= 2  # one pose per camera frame
+    assert all(head.column("valid").to_pylist())
+    assert np.all(np.abs(head.column("y_cm").to_numpy() - 75.0) < 1.0)  # the chin rest's head
 
     robot = read_stream_report(directory / "robot_state.arrows")
     assert robot.rows == 200  # one per 10 ms step
