@@ -11,6 +11,7 @@ BENCHMARKS = (
     "benchmarks.bench_wizard",
     "benchmarks.bench_live_latency",
     "benchmarks.bench_events",
+    "benchmarks.bench_events_generalise",
     "benchmarks.bench_reaching",
     "benchmarks.bench_subroutines",
     "benchmarks.bench_ingest",

@@ -3,10 +3,13 @@ decimation, REMoDNaV's filter span and its events turned into per-sample labels.
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from benchmarks.bench_events_generalise import decimated, ours, remodnav, remodnav_savgol_s, with_noise
+from benchmarks.bench_events_generalise import decimated, main, ours, remodnav, remodnav_savgol_s, with_noise
 from benchmarks.events_dev import BLINK, FIX, SAC, EventRecording
 
 
@@ -61,3 +64,35 @@ def test_both_detectors_find_the_saccade() -> None:
     assert np.mean(theirs[main] == SAC) > 0.8
     assert np.mean(theirs[(rec.t_s > 0.2) & (rec.t_s < 1.4)] == FIX) > 0.8
     assert np.all(theirs[~rec.valid] != FIX)
+
+
+def write_gazecom(folder: Path, name: str, seconds: float = 4.0) -> None:
+    """A GazeCom-format file: fixations 4 deg apart joined by 20 ms saccades every 0.8 s."""
+    rate = 250.0
+    n = int(rate * seconds)
+    t = np.arange(n) / rate
+    phase = t % 0.8
+    step = np.floor(t / 0.8)
+    frac = np.clip((phase - 0.6) / 0.02, 0.0, 1.0)
+    x_deg = 4.0 * (step + frac) - 8.0
+    labels = np.where((phase >= 0.6) & (phase < 0.62), "saccade", "fixation")
+    x_px = 640.0 + x_deg * 25.1 + np.random.default_rng(len(name)).normal(0, 0.3, n)
+    rows = [f"{ti:.3f},{xi:.2f},360.00,1.0,{li}" for ti, xi, li in zip(t, x_px, labels, strict=True)]
+    (folder / f"{name}.csv").write_text("t_s,x_px,y_px,confidence,label\n" + "\n".join(rows) + "\n")
+
+
+def test_benchmark_runs_on_a_small_gazecom_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for name in ("AAA_one", "AAA_two", "BBB_one"):
+        write_gazecom(tmp_path, name)
+    extra = [] if importlib.util.find_spec("remodnav") else ["--no-remodnav"]
+    assert main(["--datasets", "gazecom", "--gazecom", str(tmp_path), *extra]) == 0
+    out = capsys.readouterr().out
+    assert "gazecom: 3 recordings, 3000 samples at 250 Hz, 2 held-out folds by participant" in out
+    row = next(line for line in out.splitlines() if line.startswith("ours      saccade"))
+    assert float(row.split()[2]) > 0.6  # fold-mean kappa on clean 4 deg saccades of 5 samples
+    assert "pursuit" not in out.split("gazecom:")[1].split("kappa: Cohen")[0].replace("pursuit told", "")
+
+
+def test_benchmark_says_which_data_are_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--datasets", "hollywood2em", "--hollywood2em", str(tmp_path / "nope"), "--no-remodnav"]) == 2
+    assert "hollywood2em: no data at" in capsys.readouterr().err

@@ -5,6 +5,7 @@ reads the real data when ``../shared/data`` is there."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 from benchmarks.event_scores import (
     EventCounts,
+    Labeller,
     event_counts,
     events_of,
     grouped_folds,
@@ -198,7 +200,7 @@ def test_grouped_folds_hold_out_each_participant() -> None:
     assert grouped_folds(recs) == [("P1", [0, 2]), ("P2", [1]), ("P3", [3])]
     seen: list[int] = []
 
-    def fit(train: list[EventRecording]):  # type: ignore[no-untyped-def]
+    def fit(train: Sequence[EventRecording]) -> Labeller:
         seen.append(len(train))
         return lambda r: r.coders["a"]
 
