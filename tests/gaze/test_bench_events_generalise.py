@@ -90,7 +90,7 @@ def test_benchmark_runs_on_a_small_gazecom_folder(tmp_path: Path, capsys: pytest
     assert "gazecom: 3 recordings, 3000 samples at 250 Hz, 2 held-out folds by participant" in out
     row = next(line for line in out.splitlines() if line.startswith("ours      saccade"))
     assert float(row.split()[2]) > 0.6  # fold-mean kappa on clean 4 deg saccades of 5 samples
-    assert "pursuit" not in out.split("gazecom:")[1].split("kappa: Cohen")[0].replace("pursuit told", "")
+    assert "pursuit" not in out.split("gazecom:")[1].split("kappa: Cohen")[0]  # no coder uses it
 
 
 def test_benchmark_says_which_data_are_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
