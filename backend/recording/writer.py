@@ -271,6 +271,19 @@ class StreamWriter:
             self._fd = None
 
 
+_arrow_warm = False
+
+
+def _warm_up_arrow() -> None:
+    """Convert once before the first flush. Where pandas is installed, pyarrow imports it on its
+    first conversion of Python values (1.5 s on our 2-core machine with pandas 3): inside the
+    writer thread, that would hold the first flush far past the 100 ms a crash may lose."""
+    global _arrow_warm
+    if not _arrow_warm:
+        pa.array([0.0], type=pa.float64())
+        _arrow_warm = True
+
+
 class Recording:
     """A session's recordings: one ``<stream>.arrows`` per stream in ``directory``.
 
@@ -292,6 +305,7 @@ class Recording:
             raise ValueError("flush_interval_s must be between 1 and 50 ms (crash safety needs <= 50 ms)")
         if max_pending_samples < 1:
             raise ValueError("max_pending_samples must be positive")
+        _warm_up_arrow()
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.flush_interval_s = flush_interval_s
