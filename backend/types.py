@@ -99,6 +99,43 @@ class MarkerSample:
     valid: bool = True
 
 
+Mat3 = tuple[float, float, float, float, float, float, float, float, float]  # row-major rotation
+
+
+def rotation_from_quat_wxyz(q: tuple[float, float, float, float]) -> Mat3:
+    """A quaternion (w, x, y, z; normalised here) -> row-major rotation matrix."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
+def quat_wxyz_from_rotation(m: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """A row-major rotation matrix -> unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    trace = m00 + m11 + m22
+    if trace > 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    n = math.sqrt(sum(v * v for v in q))
+    sign = -1.0 if q[0] < 0 else 1.0
+    w, x, y, z = (sign * v / n for v in q)
+    return (w, x, y, z)
+
+
 @dataclass(frozen=True, slots=True)
 class HeadPoseSample:
     """The participant's head pose in the targets' (world) frame, from motion capture or the

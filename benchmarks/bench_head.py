@@ -42,6 +42,7 @@ from backend.calibration.trajectory import (
     validation_points,
 )
 from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, HeadPoseSample, PupilObs, Vec3
+from benchmarks.bench_calibration import _xy
 from sim.participant import ParticipantParams, SimParticipant
 
 TARGET_CM = 1.0  # issue 14: pupils and head pose, head-free, <= 1.0 cm
@@ -61,12 +62,19 @@ class HeadSession:
     turned_deg: float
 
 
-def _xy(obs: PupilObs) -> tuple[float, float]:
-    return (obs.x_px, obs.y_px) if obs.valid else (math.nan, math.nan)
-
-
-def _pose(h: HeadPoseSample) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    return tuple(h.position_cm), tuple(h.orientation_wxyz)
+def _follow(
+    sp: SimParticipant, times: np.ndarray, targets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Step the participant along ``targets``: (left, right) pupils [px], head xyz, head quaternion."""
+    left, right, hx, hq = [], [], [], []
+    for t, p in zip(times, targets, strict=True):
+        s = sp.step(float(t), Vec3(*p))
+        left.append(_xy(s.left))
+        right.append(_xy(s.right))
+        h = sp.measure_head_pose(float(t))
+        hx.append(tuple(h.position_cm))
+        hq.append(h.orientation_wxyz)
+    return np.array(left), np.array(right), np.array(hx), np.array(hq)
 
 
 def simulate_head_free(seed: int, *, marker_lag_s: float = 0.3, lead_in_s: float = 1.5) -> HeadSession:
@@ -77,22 +85,12 @@ def simulate_head_free(seed: int, *, marker_lag_s: float = 0.3, lead_in_s: float
     traj = calibration_trajectory(DEFAULT_WORK_VOLUME, rng)
     t_cal = np.arange(int((lead_in_s + traj.duration_s) * rate)) / rate
     target = traj.positions_at(t_cal - lead_in_s)
-    left, right, hx, hq = [], [], [], []
-    for t, p in zip(t_cal, target, strict=True):
-        s = sp.step(float(t), Vec3(*p))
-        left.append(_xy(s.left))
-        right.append(_xy(s.right))
-        x, q = _pose(sp.measure_head_pose(float(t)))
-        hx.append(x)
-        hq.append(q)
+    left, right, hx_a, hq_a = _follow(sp, t_cal, target)
     # The marker stream, stamped late (motion capture over a network), interpolated at the eye times.
     mt = t_cal + marker_lag_s
     keep = t_cal >= mt[0]
     rows = np.column_stack([np.interp(t_cal[keep], mt, target[:, k]) for k in range(3)])
-    hx_a, hq_a = np.array(hx), np.array(hq)
-    data = CalibrationData(
-        t_cal[keep], np.array(left)[keep], np.array(right)[keep], rows, None, None, hx_a[keep], hq_a[keep]
-    )
+    data = CalibrationData(t_cal[keep], left[keep], right[keep], rows, None, None, hx_a[keep], hq_a[keep])
     # The head moves by about 1 cm and a few degrees before validation.
     direction = rng.normal(size=3)
     offset = Vec3(*(direction / np.linalg.norm(direction) * rng.uniform(0.8, 1.2)))
@@ -103,17 +101,10 @@ def simulate_head_free(seed: int, *, marker_lag_s: float = 0.3, lead_in_s: float
     plan = validation_plan(points, tuple(traj.positions_at(np.array([traj.duration_s]))[0]), t0_s=t0)
     t_val = t0 + np.arange(int(plan.trajectory.duration_s * rate)) / rate
     vtarget = plan.trajectory.positions_at(t_val - t0)
-    vl, vr, vx, vq = [], [], [], []
-    for t, p in zip(t_val, vtarget, strict=True):
-        s = sp.step(float(t), Vec3(*p))
-        vl.append(_xy(s.left))
-        vr.append(_xy(s.right))
-        x, q = _pose(sp.measure_head_pose(float(t)))
-        vx.append(x)
-        vq.append(q)
+    vl, vr, vx, vq = _follow(sp, t_val, vtarget)
     moved = float(np.linalg.norm(np.mean(vx, axis=0) - hx_a.mean(axis=0)))
     return HeadSession(
-        seed, data, t_val, np.array(vl), np.array(vr), np.array(vx), np.array(vq), plan.windows, moved,
+        seed, data, t_val, vl, vr, vx, vq, plan.windows, moved,
         float(np.linalg.norm(turn)),
     )
 

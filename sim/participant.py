@@ -43,7 +43,14 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from backend.types import DEFAULT_WORK_VOLUME, BinocularSample, HeadPoseSample, PupilObs, Vec3
+from backend.types import (
+    DEFAULT_WORK_VOLUME,
+    BinocularSample,
+    HeadPoseSample,
+    PupilObs,
+    Vec3,
+    quat_wxyz_from_rotation,
+)
 from sim.oculomotor import DesiredAngles, Oculomotor, OculomotorParams, RandomStream
 
 logger = logging.getLogger(__name__)
@@ -363,23 +370,6 @@ def _rotation_zxy(yaw_deg: float, pitch_deg: float, roll_deg: float) -> Mat3:
         a[7],
         a[8],
     )
-
-
-def _quaternion_wxyz(r: Mat3) -> tuple[float, float, float, float]:
-    """Unit quaternion (w, x, y, z) of a row-major rotation matrix (Shepperd's method)."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r
-    tr = m00 + m11 + m22
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    if m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    if m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
 
 
 def _quat_mul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
@@ -1101,7 +1091,7 @@ class SimParticipant:
         p, g = self.params, self._pose_draws
         sd_cm, sd_rad = p.head_pose_noise_mm / _MM_PER_CM, p.head_pose_noise_deg * _DEG
         pos = tuple(v + sd_cm * g.normal() for v in self._head_pos)
-        q = _quaternion_wxyz(self._head_rot)
+        q = quat_wxyz_from_rotation(self._head_rot)
         # A small random rotation (rotation vector of sd_rad per axis) composed with the true one.
         rx, ry, rz = (sd_rad * g.normal() for _ in range(3))
         n = math.sqrt(rx * rx + ry * ry + rz * rz)

@@ -475,17 +475,6 @@ class LiveHeadCorrection:
             for e in range(2)
         ]
 
-    @staticmethod
-    def rotation(q_wxyz: tuple[float, float, float, float]) -> tuple[float, ...]:
-        w, x, y, z = q_wxyz
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w / n, x / n, y / n, z / n
-        return (
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        )  # fmt: skip
-
     def centres(self, p: Vec, r: tuple[float, ...]) -> tuple[Vec, Vec]:
         out = []
         for eye in self._eyes:

@@ -92,7 +92,7 @@ from backend.calibration.head import (
 from backend.calibration.robust import inlier_mask
 from backend.calibration.sync import estimate_column_lags, estimate_lag
 from backend.errors import CalibrationError
-from backend.types import BinocularSample, GazePoint, PupilObs, Vec3
+from backend.types import BinocularSample, GazePoint, PupilObs, Vec3, rotation_from_quat_wxyz
 
 FloatArray = NDArray[np.float64]
 ProgressCallback = Callable[[str, float], None]
@@ -776,7 +776,7 @@ class HeadCorrected:
             return None
         if isinstance(self.model, GPCalibration):  # plain floats on the hot path, as ``predict``
             live = self._live
-            centres = live.centres(pose.position_cm, live.rotation(pose.orientation_wxyz))
+            centres = live.centres(pose.position_cm, rotation_from_quat_wxyz(pose.orientation_wxyz))
             lx, ly = live.to_reference(0, sample.left.x_px, sample.left.y_px, centres[0])
             rx, ry = live.to_reference(1, sample.right.x_px, sample.right.y_px, centres[1])
             g = self.model.predict_xy(sample.t_s, lx, ly, rx, ry)
@@ -846,18 +846,43 @@ def _fit_head(data: CalibrationData, hx: FloatArray, hq: FloatArray) -> tuple[He
     left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
     target = np.asarray(data.target_xyz_cm, dtype=np.float64)
     lag = _marker_lag_s(t, left, right, target)
-    head = HeadCorrection.fit(left, right, hx, hq, _shifted(t, target, lag))
+    shifted = _shifted(t, target, lag)
+    head = HeadCorrection.fit(left, right, hx, hq, shifted)
     ok = _valid_rows(left, right) & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
     cl = np.full_like(left, np.nan)
     cr = np.full_like(right, np.nan)
     cl[ok], cr[ok] = head.to_reference(left[ok], right[ok], hx[ok], quaternions_to_matrices(hq[ok]))
-    shifted = _shifted(t, target, lag)
     more = _marker_lag_s(t, cl, cr, np.where(np.isfinite(shifted), shifted, target))
     if abs(more) > 0.005:
         lag += more
-        head = HeadCorrection.fit(left, right, hx, hq, _shifted(t, target, lag))
+        shifted = _shifted(t, target, lag)
+        head = HeadCorrection.fit(left, right, hx, hq, shifted)
     log.info("head geometry fitted with the target %.0f ms later", lag * 1000)
-    return head, _shifted(t, target, lag)
+    return head, shifted
+
+
+def _head_rows(
+    data: CalibrationData, hx: FloatArray, hq: FloatArray, tracked: NDArray[np.bool_]
+) -> tuple[CalibrationData, HeadCorrection]:
+    """The rows of a head-pose calibration: pupils re-projected to the reference head and each
+    target moved there with the eyes. Rows are kept where the target is known (the shifted marker
+    stream ends early); pupils count only with a head pose, and the target moves with the pose
+    interpolated over short tracking gaps (the marker stream must stay continuous for the lag
+    and point selection that follow)."""
+    head, target = _fit_head(data, hx, hq)
+    left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
+    keep = np.all(np.isfinite(target), axis=1)
+    t = np.asarray(data.t_s, dtype=np.float64)
+    posed = np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
+    fx = np.column_stack([np.interp(t, t[posed], hx[posed, k]) for k in range(3)])
+    fq = np.column_stack([np.interp(t, t[posed], hq[posed, k]) for k in range(4)])
+    rot = quaternions_to_matrices(fq[keep])
+    ref_target = head.move_point(target[keep], fx[keep], rot, to_reference=True)
+    cl = np.full((int(keep.sum()), 2), np.nan)
+    cr = np.full((int(keep.sum()), 2), np.nan)
+    rows = tracked[keep]
+    cl[rows], cr[rows] = head.to_reference(left[keep][rows], right[keep][rows], fx[keep][rows], rot[rows])
+    return CalibrationData(t[keep], cl, cr, ref_target), head
 
 
 def with_inputs(
@@ -865,8 +890,9 @@ def with_inputs(
 ) -> tuple[CalibrationData, InputCorrection | None]:
     """The rows a pupil model is fitted on, and the correction that made them (None for pupils
     alone). ``inputs``: "pupil", "pupil+cr", "pupil+head", or "auto": the head pose where at
-    least half of the rows with both pupils have one (it follows a head that moves by
-    centimetres), else glints on the same rule, else pupils alone."""
+    least half of the rows with both pupils have one and the head moved enough to learn its
+    geometry from (``HEAD_SPAN_TO_LEARN_CM``), else glints where half the rows have both,
+    else pupils alone."""
     if inputs not in (*INPUT_KINDS, "auto"):
         raise CalibrationError(f"inputs must be one of {', '.join((*INPUT_KINDS, 'auto'))}, got {inputs!r}")
     if inputs == "pupil":
@@ -874,41 +900,24 @@ def with_inputs(
     left, right = np.asarray(data.left_xy_px), np.asarray(data.right_xy_px)
     pupils = _valid_rows(left, right)
     enough = _AUTO_GLINT_SHARE * max(int(pupils.sum()), 1)
-    if inputs in ("pupil+head", "auto"):
-        if data.head_xyz_cm is None or data.head_q_wxyz is None:
-            if inputs == "pupil+head":
-                raise CalibrationError(
-                    "the head pose was asked for, but the recording has none: choose a head pose source "
-                    "on the Devices page and calibrate again, or calibrate without it"
-                )
+    if inputs in ("pupil+head", "auto") and (data.head_xyz_cm is None or data.head_q_wxyz is None):
+        if inputs == "pupil+head":
+            raise CalibrationError(
+                "the head pose was asked for, but the recording has none: choose a head pose source "
+                "on the Devices page and calibrate again, or calibrate without it"
+            )
+    elif inputs in ("pupil+head", "auto"):
+        hx, hq = np.asarray(data.head_xyz_cm, dtype=np.float64), np.asarray(data.head_q_wxyz, dtype=np.float64)
+        tracked = pupils & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
+        span_cm = head_span_cm(hx[tracked]) if tracked.any() else 0.0
+        if inputs == "pupil+head" or (tracked.sum() >= enough and span_cm >= HEAD_SPAN_TO_LEARN_CM):
+            return _head_rows(data, hx, hq, tracked)
+        if tracked.sum() >= enough:
+            log.info(
+                "head pose: the head moved only %.2f cm during the calibration, too little to learn its "
+                "geometry from (%.1f cm needed); not used", span_cm, HEAD_SPAN_TO_LEARN_CM
+            )
         else:
-            hx, hq = np.asarray(data.head_xyz_cm, dtype=np.float64), np.asarray(data.head_q_wxyz, dtype=np.float64)
-            tracked = pupils & np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
-            span_cm = head_span_cm(hx[tracked]) if tracked.any() else 0.0
-            learnable = span_cm >= HEAD_SPAN_TO_LEARN_CM
-            if inputs == "auto" and tracked.sum() >= enough and not learnable:
-                log.info(
-                    "head pose: the head moved only %.2f cm during the calibration, too little to learn its "
-                    "geometry from (%.1f cm needed); not used", span_cm, HEAD_SPAN_TO_LEARN_CM
-                )
-            if inputs == "pupil+head" or (tracked.sum() >= enough and learnable):
-                head, target = _fit_head(data, hx, hq)
-                # Rows are kept where the target is known (the shifted marker stream ends early);
-                # pupils count only with a head pose, and the target moves to the reference head
-                # with the pose interpolated over short tracking gaps (the marker stream must stay
-                # continuous for the lag and point selection that follow).
-                keep = np.all(np.isfinite(target), axis=1)
-                t = np.asarray(data.t_s, dtype=np.float64)
-                posed = np.all(np.isfinite(hx), axis=1) & np.all(np.isfinite(hq), axis=1)
-                fx = np.column_stack([np.interp(t, t[posed], hx[posed, k]) for k in range(3)])
-                fq = np.column_stack([np.interp(t, t[posed], hq[posed, k]) for k in range(4)])
-                rot = quaternions_to_matrices(fq[keep])
-                ref_target = head.move_point(target[keep], fx[keep], rot, to_reference=True)
-                cl = np.full((int(keep.sum()), 2), np.nan)
-                cr = np.full((int(keep.sum()), 2), np.nan)
-                rows = tracked[keep]
-                cl[rows], cr[rows] = head.to_reference(left[keep][rows], right[keep][rows], fx[keep][rows], rot[rows])
-                return CalibrationData(t[keep], cl, cr, ref_target), head
             log.info("head pose in %d of %d rows with both pupils: not used", tracked.sum(), pupils.sum())
     has = data.left_cr_px is not None and data.right_cr_px is not None
     if not has:

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from pydantic import Field, field_validator
 
 from backend.clock import Clock
-from backend.types import HeadPoseSample, Vec3
+from backend.types import HeadPoseSample, Vec3, quat_wxyz_from_rotation, rotation_from_quat_wxyz
 from hardware.natnet import protocol as nn
 from hardware.natnet.client import NatNetStream, StreamOptions, check_rotation, to_world_cm
 
@@ -88,37 +88,9 @@ def matmul(a: Sequence[float], b: Sequence[float]) -> Mat3:
     )
 
 
-def quat_xyzw_to_matrix(q: Sequence[float]) -> Mat3:
-    """A NatNet quaternion (qx, qy, qz, qw; normalised here) -> row-major rotation matrix."""
-    x, y, z, w = q
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    )  # fmt: skip
-
-
-def matrix_to_quat_wxyz(m: Sequence[float]) -> tuple[float, float, float, float]:
-    """A row-major rotation matrix -> unit quaternion (w, x, y, z) with w >= 0 (Shepperd)."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
-    trace = m00 + m11 + m22
-    if trace > 0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    n = math.sqrt(sum(v * v for v in q))
-    sign = -1.0 if q[0] < 0 else 1.0
-    w, x, y, z = (sign * v / n for v in q)
+def _wxyz(q_xyzw: Sequence[float]) -> tuple[float, float, float, float]:
+    """NatNet's quaternion order (qx, qy, qz, qw) -> ours (w, x, y, z)."""
+    x, y, z, w = q_xyzw
     return (w, x, y, z)
 
 
@@ -128,7 +100,7 @@ def head_pose_world(
     options: Options,
 ) -> tuple[Vec3, tuple[float, float, float, float]]:
     """A rigid body's pose in Motive's frame -> the eye point [cm] and the head frame (wxyz) in ours."""
-    r_world_body = matmul(options.rotation, quat_xyzw_to_matrix(orientation_xyzw))
+    r_world_body = matmul(options.rotation, rotation_from_quat_wxyz(_wxyz(orientation_xyzw)))
     origin = to_world_cm(position_m, options.rotation, options.offset_cm)
     e = options.eye_offset_cm
     r = r_world_body
@@ -137,7 +109,7 @@ def head_pose_world(
         origin.y + r[3] * e[0] + r[4] * e[1] + r[5] * e[2],
         origin.z + r[6] * e[0] + r[7] * e[1] + r[8] * e[2],
     )
-    return point, matrix_to_quat_wxyz(matmul(r_world_body, options.body_to_head))
+    return point, quat_wxyz_from_rotation(matmul(r_world_body, options.body_to_head))
 
 
 class NatNetHeadPose(NatNetStream[Options, HeadPoseSample]):
